@@ -1,0 +1,133 @@
+"""Controller parameters (paper Table I plus motor and reconstruction knobs) and their ranges.
+
+``ControllerParams`` is a pytree of arrays: every field may be a scalar (one setting) or carry a
+leading trial axis (a sweep), and changing values never recompiles. ``validate`` enforces the
+paper's ranges before any GPU work and names the parameter, the value and the allowed range.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+
+from segwalk_mjx.model import dims
+
+
+class ControllerParams(NamedTuple):
+    """Per-trial controller parameters. Each field: array of shape () or (B,)."""
+
+    psi_max: object = 0.6  # rad, yaw stroke amplitude (Table I)
+    psi_thres: object = 0.55  # rad, SWING ends when s * psi passes it (Table I)
+    phi_up: object = -0.1  # rad, lifted leg roll target (Table I)
+    phi_up_thres: object = -0.15  # rad, RISE -> READY when roll exceeds it (Table I)
+    phi_down: object = -1.0  # rad, FALL roll target and lower limit (Table I)
+    delta_phi: object = 0.6  # rad, touchdown offset (Table I)
+    t_rise: object = 0.1  # s, minimum WAIT_RISE duration (Table I)
+    t_fall: object = 0.1  # s, WAIT_FALL duration (Table I)
+    motor_max_speed: object = dims.MX64_NO_LOAD_SPEED  # rad/s, profile cruise speed
+    motor_max_accel: object = 60.0  # rad/s^2, profile acceleration (reconstruction)
+    contact_threshold: object = 0.5  # N, foot touch force that counts as contact (reconstruction)
+    fall_reach_tol: object = 0.05  # rad, FALL also ends when roll <= phi_down + this (reconstruction)
+
+
+PARAM_NAMES = ControllerParams._fields
+
+# Allowed ranges; bounds may reference other parameters by name. (low, low_open, high, high_open)
+_RANGES = {
+    "psi_max": (1e-3, False, 0.6, False),
+    "psi_thres": ("-psi_max", True, "psi_max", True),
+    "phi_up": (-1.0, False, 0.0, False),
+    "phi_up_thres": (-1.0, False, "phi_up", True),
+    "phi_down": (-1.0, False, "phi_up_thres", True),
+    "delta_phi": (0.0, False, 1.0, False),
+    "t_rise": (0.0, False, 10.0, False),
+    "t_fall": (0.0, False, 10.0, False),
+    "motor_max_speed": (0.1, False, 1.5 * dims.MX64_NO_LOAD_SPEED, False),
+    "motor_max_accel": (1.0, False, 1000.0, False),
+    "contact_threshold": (0.0, True, 100.0, False),
+    "fall_reach_tol": (0.0, False, 0.5, False),
+}
+# Notes on the printed Table I ranges: psi_max is printed [-0.6, 0.6]; a non-positive amplitude
+# leaves psi_thres no room, so we require (0, 0.6]. delta_phi is printed [0, phi_down), which
+# cannot hold for phi_down < 0; we read it as at most the width of the roll range, [0, 1].
+
+RANGE_TEXT = {
+    "psi_max": "(0, 0.6] rad",
+    "psi_thres": "(-psi_max, psi_max) rad",
+    "phi_up": "[-1.0, 0] rad",
+    "phi_up_thres": "[-1.0, phi_up) rad",
+    "phi_down": "[-1.0, phi_up_thres) rad",
+    "delta_phi": "[0, 1.0] rad",
+    "t_rise": "[0, 10] s",
+    "t_fall": "[0, 10] s",
+    "motor_max_speed": f"[0.1, {1.5 * dims.MX64_NO_LOAD_SPEED:.2f}] rad/s",
+    "motor_max_accel": "[1, 1000] rad/s^2",
+    "contact_threshold": "(0, 100] N",
+    "fall_reach_tol": "[0, 0.5] rad",
+}
+
+
+class ParameterError(ValueError):
+    """A controller parameter outside its allowed range."""
+
+
+def _bound(spec, values):
+    if isinstance(spec, str):
+        neg = spec.startswith("-")
+        v = values[spec.lstrip("-")]
+        return -v if neg else v
+    return spec
+
+
+def validate(params: ControllerParams) -> ControllerParams:
+    """Check every field against its range; raise ParameterError naming the first violations.
+
+    Works on scalars and on per-trial arrays (every trial is checked). Returns ``params``.
+    """
+    values = {k: np.asarray(getattr(params, k), dtype=np.float64) for k in PARAM_NAMES}
+    errors = []
+    for name in PARAM_NAMES:
+        v = values[name]
+        if not np.all(np.isfinite(v)):
+            errors.append(f"{name}={v.tolist()} is not finite; allowed {RANGE_TEXT[name]}")
+            continue
+        lo_spec, lo_open, hi_spec, hi_open = _RANGES[name]
+        lo, hi = _bound(lo_spec, values), _bound(hi_spec, values)
+        bad = (v <= lo if lo_open else v < lo) | (v >= hi if hi_open else v > hi)
+        if np.any(bad):
+            first = np.flatnonzero(np.atleast_1d(bad))[0]
+            shown = np.atleast_1d(v)[first]
+            where = f" (trial {first})" if v.ndim else ""
+            errors.append(f"{name}={shown:g}{where} outside allowed range {RANGE_TEXT[name]}")
+    if errors:
+        raise ParameterError("; ".join(errors))
+    return params
+
+
+def delay_steps(seconds, control_dt: float):
+    """Number of control steps a delay lasts: round(seconds / control_dt), as int32."""
+    return np.rint(np.asarray(seconds, dtype=np.float64) / control_dt).astype(np.int32)
+
+
+def stack(params_list: list[ControllerParams]) -> ControllerParams:
+    """Stack per-trial settings into one ControllerParams with a leading trial axis."""
+    return ControllerParams(
+        *[np.asarray([getattr(p, k) for p in params_list], dtype=np.float32) for k in PARAM_NAMES]
+    )
+
+
+def as_arrays(params: ControllerParams, batch: int | None = None) -> ControllerParams:
+    """float32 arrays; scalars broadcast to (batch,) when ``batch`` is given."""
+    out = []
+    for k in PARAM_NAMES:
+        v = np.asarray(getattr(params, k), dtype=np.float32)
+        if batch is not None:
+            v = np.broadcast_to(v, (batch,)).copy()
+        out.append(v)
+    return ControllerParams(*out)
+
+
+DEFAULT_PARAMS = ControllerParams()
+assert math.isclose(DEFAULT_PARAMS.motor_max_speed, 8.168, rel_tol=1e-3)
