@@ -93,39 +93,68 @@ def unloaded_height(roll: float = DESIGN_ROLL) -> float:
     return LEG_LENGTH * math.sin(-roll) + FOOT_RADIUS
 
 
+def leg_sag(force: float, flex_stiffness: float, servo_kp: float, roll: float = DESIGN_ROLL) -> float:
+    """Vertical sag (m) of one leg's foot relative to its roll axis under a vertical foot force.
+
+    Exact (large-deflection) statics of the 3-piece leg: the roll servo (stiffness ``servo_kp``
+    about the axis) and the 2 compliant hinges (``flex_stiffness`` at l and 2l from the axis) each
+    balance the moment of the force about them, F times the horizontal distance to the foot in
+    the deflected shape; solved by fixed-point iteration. Force in N, stiffnesses in N m/rad.
+    """
+    lp = LEG_PIECE_LENGTH
+    theta = -roll  # rad below horizontal
+    bends = [0.0, 0.0, 0.0]  # servo, hinge 1, hinge 2 (rad, toward up)
+    stiff = [servo_kp, flex_stiffness, flex_stiffness]
+    for _ in range(200):
+        angles = [theta - sum(bends[: k + 1]) for k in range(3)]  # piece angles below horizontal
+        new = [force * lp * sum(math.cos(a) for a in angles[k:]) / stiff[k] for k in range(3)]
+        if max(abs(a - b) for a, b in zip(new, bends, strict=True)) < 1e-12:
+            break
+        bends = new
+    depth = lp * sum(math.sin(theta - sum(bends[: k + 1])) for k in range(3))
+    return LEG_LENGTH * math.sin(theta) - depth
+
+
+TRIPOD_LOAD_FRACTIONS = (0.25, 0.5, 0.25)
+
+
 def derive_flex_stiffness(servo_kp: float = DEFAULT_KP) -> float:
     """Torsional stiffness (N m/rad) of each compliant leg hinge from the paper's criterion.
 
     Setting: the hexapod (3 segments, total weight W) stands on an alternating tripod (front-left,
-    middle-right, rear-left feet), each stance leg at roll theta = 45 degrees below horizontal,
-    yaw 0, backbone rigid, feet free to slide (vertical ground reactions only).
+    middle-right, rear-left feet), each stance leg at roll 45 degrees below horizontal, yaw 0,
+    backbone rigid, feet free to slide (vertical ground reactions only).
 
     1. Loads: the body is a rigid plate on three supports; the centre of mass lies above the
        middle segment on the centreline, so its barycentric coordinates in the foot triangle,
        which are also the load fractions, are lambda = (1/4, 1/2, 1/4).
-    2. Compliance of one leg under a vertical foot force F: each hinge at distance d_j from the
-       foot along the leg rotates by F d_j cos(theta) / k and lifts the foot relative to the hip
-       by that angle times d_j cos(theta). With 2 hinges at d = 2l, l (l = L / 3) and the roll servo
-       at d = 3l acting as a spring of stiffness kp:
-       c_leg = cos^2(theta) (5 l^2 / k + 9 l^2 / kp).
+    2. One leg under a vertical foot force F: the roll servo (a spring of stiffness kp about the
+       roll axis) and the hinges at l and 2l (stiffness k) each carry the moment F x (horizontal
+       distance to the foot). Small deflections would give a vertical compliance
+       cos^2(45 deg) (5 l^2 / k + 9 l^2 / kp); the hinges bend by up to about 8 degrees here, which
+       lengthens the lever arms by some 15%, so ``leg_sag`` solves the exact statics instead.
     3. Sag of the centre: the plate height at the centre of mass is the lambda-weighted mean of
-       the support deflections lambda_i W c_leg, so sag = W c_leg sum(lambda_i^2) = 3/8 W c_leg.
-    4. Criterion: sag = 0.10 h0 with h0 = L sin(theta) + r_foot, solved for k:
-       k = 5 l^2 cos^2(theta) / (0.1 h0 / (3/8 W) - 9 l^2 cos^2(theta) / kp).
+       the support sags: sag = sum_i lambda_i leg_sag(lambda_i W).
+    4. Criterion: sag = 0.10 h0, h0 = L sin(45 deg) + r_foot (``unloaded_height``); k is found by
+       bisection (sag falls monotonically with k).
 
     The same legs are used for every segment count (identical segments). Checked in simulation
-    by ``tests/test_model.py::test_leg_stiffness_gives_design_sag``.
+    by ``tests/test_model.py::test_leg_stiffness_gives_design_sag``; what that check adds on top
+    (ground penetration, the legs' own weight) is within its tolerance.
     """
-    theta = -DESIGN_ROLL
     weight = DESIGN_SEGMENTS * SEGMENT_MASS * GRAVITY  # N
-    cos2 = math.cos(theta) ** 2
-    lp = LEG_PIECE_LENGTH
-    leg_compliance = DESIGN_SAG_FRACTION * unloaded_height() / (0.375 * weight)  # m/N
-    servo_compliance = 9.0 * lp**2 * cos2 / servo_kp  # m/N
-    hinge_compliance = leg_compliance - servo_compliance
-    if hinge_compliance <= 0:
+    target = DESIGN_SAG_FRACTION * unloaded_height()  # m
+
+    def sag(k):
+        return sum(lam * leg_sag(lam * weight, k, servo_kp) for lam in TRIPOD_LOAD_FRACTIONS)
+
+    lo, hi = 0.05, 1.0e4
+    if sag(hi) >= target:
         raise ValueError(
             f"servo_kp={servo_kp} N m/rad is too soft: the servo alone sinks more than the "
             "design sag; use a larger kp"
         )
-    return 5.0 * lp**2 * cos2 / hinge_compliance
+    for _ in range(100):
+        mid = math.sqrt(lo * hi)
+        lo, hi = (mid, hi) if sag(mid) > target else (lo, mid)
+    return hi

@@ -1,0 +1,277 @@
+"""The batched simulation core: controller + motor profile + MJX physics, one compiled rollout.
+
+Layout: ``jit(scan over samples(scan over steps(vmap over trials(step))))``. The trial axis is
+inside the time loop because on CPU the other nesting is pathologically slow (NOTES 3); on GPU
+both run alike. Per trial the model differs only in batched array fields (terrain heights,
+gravity), so one compile serves every terrain and every parameter value.
+
+Randomness: ``trial_key = fold_in(root_key, trial_id)``; streams of a trial key: 0 terrain,
+1 initial phases, 2 initial pose. Results never depend on chunking.
+
+Divergence: after every physics step a trial whose qpos/qvel is not finite or whose speed exceeds
+``SimConfig.max_speed`` is frozen at its last good state and flagged; the batch goes on.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from mujoco import mjx
+
+from segwalk_mjx.control import fsm
+from segwalk_mjx.control.initial import sample_initial_phases
+from segwalk_mjx.control.motor import ProfileState, profile_step
+from segwalk_mjx.control.params import ControllerParams
+from segwalk_mjx.model import dims
+from segwalk_mjx.model.builder import ModelIndex, RobotConfig, build_model
+from segwalk_mjx.terrain import generators as terrain
+
+STREAM_TERRAIN, STREAM_PHASE, STREAM_POSE = 0, 1, 2
+
+
+@dataclasses.dataclass(frozen=True)
+class SimConfig:
+    """Static settings of a rollout (a change recompiles)."""
+
+    robot: RobotConfig = RobotConfig()
+    duration: float = 20.0  # s simulated
+    control_decimation: int = 1  # physics steps per control step
+    obs_every: int = 20  # physics steps per observation sample (multiple of control_decimation)
+    max_speed: float = 100.0  # m/s or rad/s; any |qvel| above this counts as diverged
+    heading_spread: float = 0.0  # rad, initial heading uniform in [-spread, spread]
+    floating_lift: float = 0.5  # m, floating robots start this far above the ground
+    drop_clearance: float = 0.003  # m, lowest foot starts this far above the terrain
+
+    def __post_init__(self):
+        if self.control_decimation < 1 or self.obs_every % self.control_decimation:
+            raise ValueError(
+                f"obs_every={self.obs_every} must be a positive multiple of control_decimation={self.control_decimation}"
+            )
+        if not 0 < self.duration <= 3600:
+            raise ValueError(f"duration={self.duration} s outside (0, 3600]")
+
+    @property
+    def dt(self) -> float:
+        return self.robot.physics.timestep
+
+    @property
+    def control_dt(self) -> float:
+        return self.dt * self.control_decimation
+
+    @property
+    def n_samples(self) -> int:
+        return max(1, int(round(self.duration / (self.dt * self.obs_every))))
+
+    @property
+    def n_steps(self) -> int:
+        """Physics steps per trial."""
+        return self.n_samples * self.obs_every
+
+    @property
+    def sample_dt(self) -> float:
+        return self.dt * self.obs_every
+
+
+class TrialState(NamedTuple):
+    data: mjx.Data
+    ctrl: fsm.FSMState
+    profile: ProfileState  # (N, 3) setpoints in actuator order yaw, roll L, roll R
+    diverged: jax.Array  # () bool
+    diverged_step: jax.Array  # () int32, physics step of divergence, -1 if none
+
+
+class Observation(NamedTuple):
+    """One sample of one trial (a rollout returns these with leading axes (B, T))."""
+
+    seg_pos: jax.Array  # (N, 3) m, world position of each segment frame
+    seg_zaxis: jax.Array  # (N, 3) unit, segment local z axis in world
+    foot_pos: jax.Array  # (N, 2, 3) m, world foot centre positions
+    yaw: jax.Array  # (N,) rad
+    roll: jax.Array  # (N, 2) rad
+    contact: jax.Array  # (N, 2) bool
+    yaw_code: jax.Array  # (N,) int8
+    leg_code: jax.Array  # (N, 2) int8
+    ground_z: jax.Array  # () m, terrain height under the segment centroid
+    diverged: jax.Array  # () bool
+
+
+class Simulator:
+    """Compiles the rollout of one robot shape once; call ``rollout`` with any batch of trials."""
+
+    def __init__(self, cfg: SimConfig = SimConfig()):
+        self.cfg = cfg
+        self.mj_model: mujoco.MjModel = build_model(cfg.robot)
+        self.index = ModelIndex.from_model(self.mj_model, cfg.robot.n_segments)
+        self.mx = mjx.put_model(self.mj_model)
+        self._data0 = mjx.make_data(self.mx)
+        self._batched_axes = jax.tree_util.tree_map(lambda _: None, self.mx).tree_replace(
+            {"hfield_data": 0, "opt.gravity": 0}
+        )
+        self._rollout = jax.jit(self._rollout_impl)
+
+    # ---- public ---------------------------------------------------------------------------
+    def rollout(self, trial_keys, params: ControllerParams, terrain_codes, nan_mask=None) -> dict:
+        """Run a batch of trials.
+
+        Args:
+            trial_keys: (B,) typed JAX keys, one per trial (``fold_in(root, trial_id)``).
+            params: ControllerParams with fields of shape (B,).
+            terrain_codes: (B,) int32 terrain codes (``terrain.TERRAIN_CODES``).
+            nan_mask: optional (B,) bool; those trials start with NaN velocities (for testing
+                divergence handling).
+        Returns:
+            dict of numpy arrays: every Observation field with leading axes (B, T), plus
+            ``time`` (T,) s, ``diverged`` (B,) bool, ``diverged_step`` (B,) int32.
+        """
+        b = len(terrain_codes)
+        if nan_mask is None:
+            nan_mask = np.zeros(b, bool)
+        params = ControllerParams(*[jnp.asarray(np.broadcast_to(v, (b,)), jnp.float32) for v in params])
+        obs, final = self._rollout(trial_keys, params, jnp.asarray(terrain_codes, jnp.int32), jnp.asarray(nan_mask))
+        out = {k: np.asarray(v) for k, v in obs._asdict().items()}
+        out["time"] = (np.arange(self.cfg.n_samples) + 1) * self.cfg.sample_dt
+        out["diverged"] = np.asarray(final.diverged)
+        out["diverged_step"] = np.asarray(final.diverged_step)
+        out["diverged_series"] = obs.diverged
+        return out
+
+    def compile_count(self) -> int:
+        """Number of compiled variants of the rollout so far (for recompile tests)."""
+        return self._rollout._cache_size()
+
+    def terrain(self, trial_keys, terrain_codes) -> jax.Array:
+        """Per-trial heights (m), shape (B, nrow, ncol), exactly as the rollout draws them."""
+        grid = self.cfg.robot.grid
+        keys = jax.vmap(lambda k: jax.random.fold_in(k, STREAM_TERRAIN))(trial_keys)
+        return jax.vmap(lambda k, c: terrain.terrain_heights(k, c, grid))(keys, jnp.asarray(terrain_codes))
+
+    def initial_states(self, trial_keys, params: ControllerParams, terrain_codes):
+        """Initial TrialState batch (for oracle tests against CPU MuJoCo)."""
+        b = len(terrain_codes)
+        params = ControllerParams(*[jnp.asarray(np.broadcast_to(v, (b,)), jnp.float32) for v in params])
+        codes = jnp.asarray(terrain_codes, jnp.int32)
+        heights = self.terrain(trial_keys, codes)
+        mb = self._batched_model(heights, codes)
+        return jax.vmap(self._init_one, in_axes=(self._batched_axes, 0, 0, 0, 0))(mb, trial_keys, params, heights, codes)
+
+    # ---- internals -----------------------------------------------------------------------------
+    def _delays(self, params):
+        rise = jnp.rint(params.t_rise / self.cfg.control_dt).astype(jnp.int32)
+        fall = jnp.rint(params.t_fall / self.cfg.control_dt).astype(jnp.int32)
+        return rise, fall
+
+    def _batched_model(self, heights, codes):
+        grid = self.cfg.robot.grid
+        hfield = jax.vmap(lambda h: terrain.to_hfield_data(h, grid))(heights)
+        gz = jnp.where(codes == terrain.FLOATING, 0.0, -dims.GRAVITY)
+        gravity = jnp.stack([jnp.zeros_like(gz), jnp.zeros_like(gz), gz], axis=-1)
+        return jax.vmap(
+            lambda h, g: self.mx.tree_replace({"hfield_data": h, "opt.gravity": g}),
+            out_axes=self._batched_axes,
+        )(hfield, gravity)
+
+    def _init_one(self, m, key, params, heights, code) -> TrialState:
+        idx, cfg = self.index, self.cfg
+        n = cfg.robot.n_segments
+        rise, fall = self._delays(params)
+        ctrl, yaw, roll = sample_initial_phases(
+            jax.random.fold_in(key, STREAM_PHASE), n, params, jnp.maximum(rise, fall)
+        )
+        heading = cfg.heading_spread * jax.random.uniform(
+            jax.random.fold_in(key, STREAM_POSE), (), minval=-1.0, maxval=1.0
+        )
+        qpos = jnp.asarray(self.mj_model.qpos0, jnp.float32)
+        qpos = qpos.at[3:7].set(jnp.array([jnp.cos(heading / 2), 0.0, 0.0, jnp.sin(heading / 2)]))
+        qpos = qpos.at[idx.yaw_qpos].set(yaw).at[idx.roll_qpos].set(roll)
+        data = self._data0.replace(qpos=qpos)
+        data = mjx.kinematics(m, data)
+        # Drop the robot so that its lowest foot clears the terrain under it.
+        feet = data.geom_xpos[idx.foot_geom].reshape(-1, 3)
+        r = dims.FOOT_RADIUS
+        offsets = jnp.array([[0, 0], [r, r], [r, -r], [-r, r], [-r, -r]], jnp.float32)
+        ground = jax.vmap(
+            lambda f: jnp.max(terrain.height_at(heights, f[0] + offsets[:, 0], f[1] + offsets[:, 1], cfg.robot.grid))
+        )(feet)
+        lift = jnp.max(ground + r - feet[:, 2]) + cfg.drop_clearance
+        lift = lift + jnp.where(code == terrain.FLOATING, cfg.floating_lift, 0.0)
+        data = self._data0.replace(qpos=qpos.at[2].add(lift))
+        setpoints = jnp.concatenate([yaw[:, None], roll], axis=1)
+        profile = ProfileState(setpoints, jnp.zeros_like(setpoints))
+        return TrialState(data, ctrl, profile, jnp.array(False), jnp.array(-1, jnp.int32))
+
+    def _control_and_step(self, m, st: TrialState, params, rise, fall, step_index) -> TrialState:
+        idx, cfg = self.index, self.cfg
+        d = st.data
+        sensors = fsm.Sensors(
+            yaw=d.qpos[idx.yaw_qpos],
+            roll=d.qpos[idx.roll_qpos],
+            contact=d.sensordata[idx.touch_adr] > params.contact_threshold,
+        )
+        ctrl, targets = fsm.fsm_step(st.ctrl, sensors, params, rise, fall)
+        goal = jnp.concatenate([targets.yaw[:, None], targets.roll], axis=1)
+        profile = profile_step(st.profile, goal, params.motor_max_speed, params.motor_max_accel, cfg.control_dt)
+        d = d.replace(ctrl=profile.position.reshape(-1))
+        for _ in range(cfg.control_decimation):
+            d = mjx.step(m, d)
+        bad = ~(jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel)) & jnp.all(jnp.abs(d.qvel) < cfg.max_speed))
+        new = TrialState(d, ctrl, profile, st.diverged, st.diverged_step)
+        frozen = st.diverged | bad
+        kept = jax.tree_util.tree_map(lambda old, nw: jnp.where(frozen, old, nw), st, new)
+        newly = bad & ~st.diverged
+        return kept._replace(
+            diverged=frozen, diverged_step=jnp.where(newly, step_index, st.diverged_step).astype(jnp.int32)
+        )
+
+    def _observe(self, st: TrialState, heights) -> Observation:
+        idx = self.index
+        d = st.data
+        seg_pos = d.xpos[idx.seg_body]
+        centroid = seg_pos.mean(axis=0)
+        return Observation(
+            seg_pos=seg_pos,
+            seg_zaxis=d.xmat[idx.seg_body][:, :, 2],
+            foot_pos=d.geom_xpos[idx.foot_geom],
+            yaw=d.qpos[idx.yaw_qpos],
+            roll=d.qpos[idx.roll_qpos],
+            contact=d.sensordata[idx.touch_adr] > 0.0,
+            yaw_code=st.ctrl.yaw_code.astype(jnp.int8),
+            leg_code=st.ctrl.leg_code.astype(jnp.int8),
+            ground_z=terrain.height_at(heights, centroid[0], centroid[1], self.cfg.robot.grid),
+            diverged=st.diverged,
+        )
+
+    def _rollout_impl(self, trial_keys, params, codes, nan_mask):
+        cfg = self.cfg
+        heights = self.terrain(trial_keys, codes)
+        mb = self._batched_model(heights, codes)
+        axes = self._batched_axes
+        st = jax.vmap(self._init_one, in_axes=(axes, 0, 0, 0, 0))(mb, trial_keys, params, heights, codes)
+        nan_vel = jnp.where(nan_mask[:, None], jnp.nan, st.data.qvel)
+        st = st._replace(data=st.data.replace(qvel=nan_vel))
+        rise, fall = jax.vmap(self._delays)(params)
+        step_b = jax.vmap(self._control_and_step, in_axes=(axes, 0, 0, 0, 0, None))
+        observe_b = jax.vmap(self._observe)
+        n_ctrl = cfg.obs_every // cfg.control_decimation
+
+        def sample(st, sample_index):
+            def one(st, j):
+                step_index = (sample_index * n_ctrl + j) * cfg.control_decimation
+                return step_b(mb, st, params, rise, fall, step_index), None
+
+            st, _ = jax.lax.scan(one, st, jnp.arange(n_ctrl))
+            return st, observe_b(st, heights)
+
+        st, obs = jax.lax.scan(sample, st, jnp.arange(cfg.n_samples))
+        obs = jax.tree_util.tree_map(lambda x: jnp.swapaxes(x, 0, 1), obs)
+        return obs, st
+
+
+def trial_keys(root_seed: int, trial_ids) -> jax.Array:
+    """Per-trial keys ``fold_in(key(root_seed), trial_id)``, shape (B,)."""
+    root = jax.random.key(root_seed)
+    return jax.vmap(lambda i: jax.random.fold_in(root, i))(jnp.asarray(trial_ids, jnp.uint32))
