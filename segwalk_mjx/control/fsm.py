@@ -41,13 +41,12 @@ class Targets(NamedTuple):
     roll: jax.Array  # (N, 2) rad
 
 
-def fsm_step(
-    state: FSMState, sensors: Sensors, params: ControllerParams, rise_steps, fall_steps
-) -> tuple[FSMState, Targets]:
+def fsm_step(state: FSMState, sensors: Sensors, params: ControllerParams, delays) -> tuple[FSMState, Targets]:
     """One synchronous control step of all segment FSMs (see the reference for the rules).
 
-    ``rise_steps``/``fall_steps``: int32 scalars, T_rise and T_fall in control steps.
+    ``delays``: (rise, fall, head) int32 scalars: T_rise, T_fall, head_sync_delay in control steps.
     """
+    rise_steps, fall_steps, head_steps = delays
     n = state.yaw_code.shape[0]
     phase = state.yaw_code % 4
     d = state.yaw_code // 4  # 0: s = +1, 1: s = -1; also the index of the lifted leg
@@ -59,7 +58,8 @@ def fsm_step(
     is_head = jnp.arange(n) == 0
     front_strokes_other_way = (front_phase != SYNC) & (front_d != d)
     lifted_leg_state = jnp.take_along_axis(state.leg_code, d[:, None], axis=1)[:, 0]
-    go_sync = (phase == SYNC) & (is_head | front_strokes_other_way)
+    head_may_go = is_head & (state.yaw_steps >= head_steps)
+    go_sync = (phase == SYNC) & (head_may_go | (~is_head & front_strokes_other_way))
     go_rise = (phase == WAIT_RISE) & (lifted_leg_state == READY) & (state.yaw_steps >= rise_steps)
     go_swing = (phase == SWING) & (s * sensors.yaw >= params.psi_thres)
     go_fall = (phase == WAIT_FALL) & (state.yaw_steps >= fall_steps)

@@ -30,6 +30,7 @@ class ControllerParams(NamedTuple):
     motor_max_accel: object = 60.0  # rad/s^2, profile acceleration (reconstruction)
     contact_threshold: object = 0.5  # N, foot touch force that counts as contact (reconstruction)
     fall_reach_tol: object = 0.05  # rad, FALL also ends when roll <= phi_down + this (reconstruction)
+    head_sync_delay: object = 0.2  # s, the head (no one in front) leaves SYNC after this (reconstruction)
 
 
 PARAM_NAMES = ControllerParams._fields
@@ -48,6 +49,7 @@ _RANGES = {
     "motor_max_accel": (1.0, False, 1000.0, False),
     "contact_threshold": (0.0, True, 100.0, False),
     "fall_reach_tol": (0.0, False, 0.5, False),
+    "head_sync_delay": (0.0, False, 10.0, False),
 }
 # Notes on the printed Table I ranges: psi_max is printed [-0.6, 0.6]; a non-positive amplitude
 # leaves psi_thres no room, so we require (0, 0.6]. delta_phi is printed [0, phi_down), which
@@ -66,6 +68,7 @@ RANGE_TEXT = {
     "motor_max_accel": "[1, 1000] rad/s^2",
     "contact_threshold": "(0, 100] N",
     "fall_reach_tol": "[0, 0.5] rad",
+    "head_sync_delay": "[0, 10] s",
 }
 
 

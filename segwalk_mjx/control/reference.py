@@ -63,6 +63,7 @@ class ReferenceController:
         self.dt = control_dt
         self.rise_steps = int(delay_steps(params.t_rise, control_dt))
         self.fall_steps = int(delay_steps(params.t_fall, control_dt))
+        self.head_steps = int(delay_steps(params.head_sync_delay, control_dt))
 
     # ---- one control step -------------------------------------------------------------------
     def step(self, yaw_angle, roll_angle, contact):
@@ -86,9 +87,10 @@ class ReferenceController:
             phase, s = old[i]
             next_phase, next_dir = phase, s
             if phase == SYNC:
-                # SYNC(s) waits until the segment in front strokes the other way; the head goes.
+                # SYNC(s) waits until the segment in front strokes the other way; the head, with
+                # no one in front, goes after head_sync_delay.
                 if i == 0:
-                    go = True
+                    go = yaw.steps_in_state >= self.head_steps
                 else:
                     front_phase, front_dir = old[i - 1]
                     go = front_phase != SYNC and front_dir == -s

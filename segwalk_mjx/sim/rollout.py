@@ -15,6 +15,7 @@ Divergence: after every physics step a trial whose qpos/qvel is not finite or wh
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import NamedTuple
 
 import jax
@@ -154,16 +155,21 @@ class Simulator:
         """Initial TrialState batch (for oracle tests against CPU MuJoCo)."""
         b = len(terrain_codes)
         params = ControllerParams(*[jnp.asarray(np.broadcast_to(v, (b,)), jnp.float32) for v in params])
-        codes = jnp.asarray(terrain_codes, jnp.int32)
+        return self._init_batch(trial_keys, params, jnp.asarray(terrain_codes, jnp.int32))
+
+    @functools.partial(jax.jit, static_argnums=0)
+    def _init_batch(self, trial_keys, params, codes):
         heights = self.terrain(trial_keys, codes)
         mb = self._batched_model(heights, codes)
         return jax.vmap(self._init_one, in_axes=(self._batched_axes, 0, 0, 0, 0))(mb, trial_keys, params, heights, codes)
 
     # ---- internals -----------------------------------------------------------------------------
     def _delays(self, params):
-        rise = jnp.rint(params.t_rise / self.cfg.control_dt).astype(jnp.int32)
-        fall = jnp.rint(params.t_fall / self.cfg.control_dt).astype(jnp.int32)
-        return rise, fall
+        """(rise, fall, head) delays in control steps, int32."""
+        return tuple(
+            jnp.rint(t / self.cfg.control_dt).astype(jnp.int32)
+            for t in (params.t_rise, params.t_fall, params.head_sync_delay)
+        )
 
     def _batched_model(self, heights, codes):
         grid = self.cfg.robot.grid
@@ -178,7 +184,7 @@ class Simulator:
     def _init_one(self, m, key, params, heights, code) -> TrialState:
         idx, cfg = self.index, self.cfg
         n = cfg.robot.n_segments
-        rise, fall = self._delays(params)
+        rise, fall, _ = self._delays(params)
         ctrl, yaw, roll = sample_initial_phases(
             jax.random.fold_in(key, STREAM_PHASE), n, params, jnp.maximum(rise, fall)
         )
@@ -204,7 +210,7 @@ class Simulator:
         profile = ProfileState(setpoints, jnp.zeros_like(setpoints))
         return TrialState(data, ctrl, profile, jnp.array(False), jnp.array(-1, jnp.int32))
 
-    def _control_and_step(self, m, st: TrialState, params, rise, fall, step_index) -> TrialState:
+    def _control_and_step(self, m, st: TrialState, params, delays, step_index) -> TrialState:
         idx, cfg = self.index, self.cfg
         d = st.data
         sensors = fsm.Sensors(
@@ -212,7 +218,7 @@ class Simulator:
             roll=d.qpos[idx.roll_qpos],
             contact=d.sensordata[idx.touch_adr] > params.contact_threshold,
         )
-        ctrl, targets = fsm.fsm_step(st.ctrl, sensors, params, rise, fall)
+        ctrl, targets = fsm.fsm_step(st.ctrl, sensors, params, delays)
         goal = jnp.concatenate([targets.yaw[:, None], targets.roll], axis=1)
         profile = profile_step(st.profile, goal, params.motor_max_speed, params.motor_max_accel, cfg.control_dt)
         d = d.replace(ctrl=profile.position.reshape(-1))
@@ -253,15 +259,15 @@ class Simulator:
         st = jax.vmap(self._init_one, in_axes=(axes, 0, 0, 0, 0))(mb, trial_keys, params, heights, codes)
         nan_vel = jnp.where(nan_mask[:, None], jnp.nan, st.data.qvel)
         st = st._replace(data=st.data.replace(qvel=nan_vel))
-        rise, fall = jax.vmap(self._delays)(params)
-        step_b = jax.vmap(self._control_and_step, in_axes=(axes, 0, 0, 0, 0, None))
+        delays = jax.vmap(self._delays)(params)
+        step_b = jax.vmap(self._control_and_step, in_axes=(axes, 0, 0, 0, None))
         observe_b = jax.vmap(self._observe)
         n_ctrl = cfg.obs_every // cfg.control_decimation
 
         def sample(st, sample_index):
             def one(st, j):
                 step_index = (sample_index * n_ctrl + j) * cfg.control_decimation
-                return step_b(mb, st, params, rise, fall, step_index), None
+                return step_b(mb, st, params, delays, step_index), None
 
             st, _ = jax.lax.scan(one, st, jnp.arange(n_ctrl))
             return st, observe_b(st, heights)

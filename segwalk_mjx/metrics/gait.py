@@ -1,0 +1,659 @@
+"""Gait statistics of simulated trials: phase locking, speed, posture, slip, falls.
+
+Observation dict (one trial; a batch adds a leading axis B to every array, ``time`` may stay
+(T,)). Segment 0 is the head; leg index 0 is the left leg, 1 the right.
+
+=============  ================  ===========================================================
+key            shape             meaning
+=============  ================  ===========================================================
+``time``       (T,)              s, uniformly sampled
+``seg_pos``    (T, N, 3)         m, world positions of the segment frames
+``seg_zaxis``  (T, N, 3)         world z-axis of each segment frame (unit)
+``foot_pos``   (T, N, 2, 3)      m, world foot tip positions
+``yaw``        (T, N)            rad, backbone yaw motor angles
+``roll``       (T, N, 2)         rad, leg roll motor angles
+``contact``    (T, N, 2)         bool, foot contact
+``ground_z``   (T,)              m, terrain height under the body centroid (NaN: no ground)
+``diverged``   (T,)              bool, true from the step the trial diverged on
+=============  ================  ===========================================================
+
+Phase locking follows the paper: each segment's phase comes from a :class:`Phaser` applied to
+its 7-D signal (:func:`segment_signals`); the even/odd phase difference is
+``arg(sum_even e^{i phi} / sum_odd e^{i phi})`` and its error from the ideal anti-phase is
+``|wrap(diff - pi)|``.
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Sequence
+
+import numpy as np
+
+from segwalk_mjx.metrics.body_frame import body_frame, posture
+from segwalk_mjx.metrics.phaser import DEFAULT_ORDER, Phaser
+
+# Channel order of the per-segment signal (segment_signals).
+SIGNAL_CHANNELS = (
+    "left_foot_x",
+    "left_foot_z",
+    "right_foot_x",
+    "right_foot_z",
+    "yaw",
+    "left_roll",
+    "right_roll",
+)
+
+DEFAULT_LOCK_THRESHOLD_RAD = 0.3
+DEFAULT_HOLD_PERIODS = 3.0
+DEFAULT_STEADY_PERIODS = 3.0
+DEFAULT_TRANSIENT_S = 2.0
+# Fall criterion: body height below this fraction of nominal for at least this long, or the
+# body frame tilted beyond this angle in pitch or roll at any sample.
+DEFAULT_FALL_HEIGHT_FRACTION = 0.5
+DEFAULT_FALL_DURATION_S = 0.5
+DEFAULT_FALL_TILT_RAD = np.deg2rad(60.0)
+# Contraction-rate fit: errors below this floor are left out of the log fit (log of ~0 is
+# dominated by estimation noise), and at least this much pre-lock data is needed.
+CONTRACTION_ERROR_FLOOR_RAD = 1e-3
+CONTRACTION_MIN_PERIODS = 0.5
+CONTRACTION_MIN_SAMPLES = 5
+
+SUMMARY_KEYS = (
+    "speed_mps",
+    "speed_body_lengths_per_period",
+    "heading_drift_rad",
+    "period_s",
+    "lock_time_periods",
+    "steady_error_mean_rad",
+    "steady_error_std_rad",
+    "steady_phase_difference_rad",
+    "neighbour_plv",
+    "contraction_rate",
+    "height_mean_m",
+    "height_std_m",
+    "pitch_mean_rad",
+    "pitch_std_rad",
+    "pitch_maxabs_rad",
+    "roll_mean_rad",
+    "roll_std_rad",
+    "roll_maxabs_rad",
+    "foot_slip_mps",
+    "contact_fraction",
+    "fell",
+    "diverged",
+)
+_BOOL_KEYS = ("fell", "diverged")
+
+
+def _wrap(angle: np.ndarray) -> np.ndarray:
+    """Wrap angles (rad) to (-pi, pi]."""
+    wrapped = np.angle(np.exp(1j * np.asarray(angle, dtype=np.float64)))
+    return np.where(wrapped <= -np.pi, wrapped + 2.0 * np.pi, wrapped)
+
+
+def _time_axis(time: np.ndarray) -> np.ndarray:
+    """A shared (T,) time axis from (T,) or (B, T) input (rows must agree)."""
+    time = np.asarray(time, dtype=np.float64)
+    if time.ndim == 1:
+        return time
+    flat = time.reshape(-1, time.shape[-1])
+    if not np.allclose(flat, flat[:1], equal_nan=True):
+        raise ValueError("batched trials must share one time axis")
+    return flat[0]
+
+
+# ----------------------------------------------------------------------------------------------
+# Signals and phase differences.
+
+
+def segment_signals(obs: dict) -> np.ndarray:
+    """The paper's 7-D per-segment signal.
+
+    Foot positions are taken relative to their segment and expressed along the body frame's
+    forward (x) and up (z) axes, so walking drift and heading changes do not enter.
+
+    Args:
+        obs: observation dict (see module docstring); uses ``seg_pos`` (..., T, N, 3),
+            ``seg_zaxis`` (..., T, N, 3), ``foot_pos`` (..., T, N, 2, 3) m, ``yaw`` (..., T, N)
+            rad and ``roll`` (..., T, N, 2) rad.
+
+    Returns:
+        (..., N, 7, T) signals, channels in :data:`SIGNAL_CHANNELS` order: left foot x (m),
+        left foot z (m), right foot x (m), right foot z (m), yaw (rad), left roll (rad), right
+        roll (rad).
+    """
+    seg_pos = np.asarray(obs["seg_pos"], dtype=np.float64)
+    foot_pos = np.asarray(obs["foot_pos"], dtype=np.float64)
+    yaw = np.asarray(obs["yaw"], dtype=np.float64)
+    roll = np.asarray(obs["roll"], dtype=np.float64)
+    _, x_axis, _, z_axis = body_frame(seg_pos, np.asarray(obs["seg_zaxis"], dtype=np.float64))
+    relative = foot_pos - seg_pos[..., None, :]  # (..., T, N, 2, 3)
+    forward = np.einsum("...tnlk,...tk->...tnl", relative, x_axis)
+    up = np.einsum("...tnlk,...tk->...tnl", relative, z_axis)
+    channels = np.stack(
+        [
+            forward[..., 0],
+            up[..., 0],
+            forward[..., 1],
+            up[..., 1],
+            yaw,
+            roll[..., 0],
+            roll[..., 1],
+        ],
+        axis=-1,
+    )  # (..., T, N, 7)
+    return np.moveaxis(channels, -3, -1)
+
+
+def even_odd_phase_difference(phases: np.ndarray) -> np.ndarray:
+    """Phase difference between even and odd segments (paper).
+
+    Args:
+        phases: (..., N, T) segment phases (rad), segments 0..N-1 (0 counts as even), N >= 2.
+
+    Returns:
+        (..., T) ``arg(sum_even e^{i phi} / sum_odd e^{i phi})`` (rad) in (-pi, pi].
+    """
+    phases = np.asarray(phases, dtype=np.float64)
+    if phases.ndim < 2 or phases.shape[-2] < 2:
+        raise ValueError("phases must have shape (..., N, T) with N >= 2")
+    phasors = np.exp(1j * phases)
+    even = phasors[..., 0::2, :].sum(axis=-2)
+    odd = phasors[..., 1::2, :].sum(axis=-2)
+    return _wrap(np.angle(even * np.conj(odd)))
+
+
+def phase_error(diff: np.ndarray) -> np.ndarray:
+    """Error of an even/odd phase difference from ideal anti-phase.
+
+    Args:
+        diff: (...) phase difference (rad).
+
+    Returns:
+        (...) ``|wrap(diff - pi)|`` (rad) in [0, pi].
+    """
+    return np.abs(_wrap(np.asarray(diff, dtype=np.float64) - np.pi))
+
+
+def neighbour_plv(phases: np.ndarray) -> np.ndarray:
+    """Phase-locking value of neighbouring segments, averaged over the N - 1 pairs.
+
+    Args:
+        phases: (..., N, T) segment phases (rad).
+
+    Returns:
+        (...) mean over pairs of ``|mean_t exp(i (phi_k - phi_{k+1}))|``, in [0, 1]; 1 is a
+        constant lag.
+    """
+    phases = np.asarray(phases, dtype=np.float64)
+    lags = np.exp(1j * (phases[..., :-1, :] - phases[..., 1:, :]))
+    return np.abs(lags.mean(axis=-1)).mean(axis=-1)
+
+
+def gait_period(phase: np.ndarray, time: np.ndarray) -> np.ndarray:
+    """Gait period from the mean phase rate.
+
+    The rate is the least-squares slope of the unwrapped phase against time, which is less
+    sensitive to the less reliable edge samples than end-minus-start.
+
+    Args:
+        phase: (..., T) unwrapped phase (rad).
+        time: (T,) s.
+
+    Returns:
+        (...) period ``2 pi / rate`` (s); NaN where the phase does not advance.
+    """
+    phase = np.asarray(phase, dtype=np.float64)
+    time = np.asarray(time, dtype=np.float64)
+    centred_time = time - time.mean()
+    rate = (phase - phase.mean(axis=-1, keepdims=True)) @ centred_time / (centred_time @ centred_time)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(rate > 0, 2.0 * np.pi / np.where(rate > 0, rate, 1.0), np.nan)
+
+
+# ----------------------------------------------------------------------------------------------
+# Locking statistics.
+
+
+def lock_time_periods(
+    error: np.ndarray,
+    time: np.ndarray,
+    period: np.ndarray,
+    threshold: float = DEFAULT_LOCK_THRESHOLD_RAD,
+    hold_periods: float = DEFAULT_HOLD_PERIODS,
+) -> np.ndarray:
+    """Time to phase lock, in gait periods.
+
+    The lock time is the first sample time after which the error stays below ``threshold`` up
+    to the end of the record, provided that the rest of the record lasts at least
+    ``hold_periods`` periods. It is measured from ``time[0]``.
+
+    Args:
+        error: (..., T) phase error (rad); NaN counts as not locked.
+        time: (T,) s.
+        period: (...) gait period (s).
+        threshold: lock threshold (rad).
+        hold_periods: the error must stay below the threshold for at least this many periods.
+
+    Returns:
+        (...) ``(t_lock - time[0]) / period``; NaN if the record never locks (or the period is
+        not finite).
+    """
+    error = np.asarray(error, dtype=np.float64)
+    time = np.asarray(time, dtype=np.float64)
+    period = np.asarray(period, dtype=np.float64)
+    below = error < threshold  # NaN -> False
+    # stays_below[t]: below at every sample from t to the end.
+    stays_below = np.flip(np.logical_and.accumulate(np.flip(below, axis=-1), axis=-1), axis=-1)
+    any_lock = stays_below[..., -1]
+    first = np.argmax(stays_below, axis=-1)
+    lock_time = time[first]
+    held = (time[-1] - lock_time) >= hold_periods * period
+    with np.errstate(invalid="ignore", divide="ignore"):
+        periods = (lock_time - time[0]) / period
+    return np.where(any_lock & held & np.isfinite(periods), periods, np.nan)
+
+
+def _window_mask(time: np.ndarray, period: np.ndarray, last_periods: float) -> np.ndarray:
+    """(..., T) mask of the samples within the last ``last_periods`` periods."""
+    period = np.asarray(period, dtype=np.float64)[..., None]
+    return time >= time[-1] - last_periods * period
+
+
+def steady_state_error(
+    error: np.ndarray, time: np.ndarray, period: np.ndarray, last_periods: float = DEFAULT_STEADY_PERIODS
+) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and standard deviation of the phase error over the last periods of the record.
+
+    Args:
+        error: (..., T) phase error (rad).
+        time: (T,) s.
+        period: (...) gait period (s); NaN gives NaN.
+        last_periods: window length in periods.
+
+    Returns:
+        mean (...), std (...) in rad.
+    """
+    error = np.asarray(error, dtype=np.float64)
+    window = np.where(_window_mask(np.asarray(time, dtype=np.float64), period, last_periods), error, np.nan)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # empty windows -> NaN
+        return np.nanmean(window, axis=-1), np.nanstd(window, axis=-1)
+
+
+def contraction_rate(
+    error: np.ndarray,
+    time: np.ndarray,
+    period: np.ndarray,
+    threshold: float = DEFAULT_LOCK_THRESHOLD_RAD,
+    hold_periods: float = DEFAULT_HOLD_PERIODS,
+) -> np.ndarray:
+    """Per-period decay factor of the phase error before lock.
+
+    Least-squares fit of ``log(error)`` against time in periods over the samples before the
+    lock time (:func:`lock_time_periods`; the whole record if it never locks), leaving out
+    errors below :data:`CONTRACTION_ERROR_FLOOR_RAD`. The result ``exp(slope)`` is the factor by
+    which the error shrinks per period: < 1 contracting, about 1 neutral, > 1 diverging.
+
+    Args:
+        error: (..., T) phase error (rad).
+        time: (T,) s.
+        period: (...) gait period (s).
+        threshold: lock threshold (rad), as in :func:`lock_time_periods`.
+        hold_periods: hold time (periods), as in :func:`lock_time_periods`.
+
+    Returns:
+        (...) decay factor per period; NaN when fewer than
+        :data:`CONTRACTION_MIN_SAMPLES` samples or less than :data:`CONTRACTION_MIN_PERIODS`
+        periods precede the lock (e.g. already locked at the start).
+    """
+    error = np.asarray(error, dtype=np.float64)
+    time = np.asarray(time, dtype=np.float64)
+    period = np.asarray(period, dtype=np.float64)
+    lock = lock_time_periods(error, time, period, threshold, hold_periods)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        periods = (time - time[0]) / period[..., None]  # (..., T)
+        end = np.where(np.isnan(lock), np.inf, lock)[..., None]
+        use = (periods < end) & (error > CONTRACTION_ERROR_FLOOR_RAD) & np.isfinite(error)
+        log_error = np.log(np.where(use, error, 1.0))
+        count = use.sum(axis=-1)
+        weight = use.astype(np.float64)
+        mean_x = (weight * periods).sum(axis=-1) / count
+        mean_y = (weight * log_error).sum(axis=-1) / count
+        dx = np.where(use, periods - mean_x[..., None], 0.0)
+        slope = (dx * (log_error - mean_y[..., None])).sum(axis=-1) / (dx * dx).sum(axis=-1)
+        span = np.where(use, periods, -np.inf).max(axis=-1) - np.where(use, periods, np.inf).min(axis=-1)
+    ok = (count >= CONTRACTION_MIN_SAMPLES) & (span >= CONTRACTION_MIN_PERIODS) & np.isfinite(slope)
+    return np.where(ok, np.exp(np.where(ok, slope, 0.0)), np.nan)
+
+
+# ----------------------------------------------------------------------------------------------
+# Locomotion statistics.
+
+
+def forward_speed(origin: np.ndarray, x_axis: np.ndarray, time: np.ndarray) -> np.ndarray:
+    """Net forward speed of the body centroid.
+
+    Net horizontal displacement of the body origin, projected on the mean horizontal forward
+    direction over the record, divided by the duration. Negative when walking backwards.
+
+    Args:
+        origin: (..., T, 3) body frame origin (m).
+        x_axis: (..., T, 3) body forward axis (unit).
+        time: (T,) s.
+
+    Returns:
+        (...) speed (m/s).
+    """
+    origin = np.asarray(origin, dtype=np.float64)
+    heading = np.asarray(x_axis, dtype=np.float64)[..., :2]
+    heading = heading / np.maximum(np.linalg.norm(heading, axis=-1, keepdims=True), 1e-12)
+    mean_heading = heading.mean(axis=-2)
+    mean_heading = mean_heading / np.maximum(np.linalg.norm(mean_heading, axis=-1, keepdims=True), 1e-12)
+    displacement = origin[..., -1, :2] - origin[..., 0, :2]
+    return np.einsum("...i,...i->...", displacement, mean_heading) / (time[-1] - time[0])
+
+
+def heading_drift(heading: np.ndarray, time: np.ndarray) -> np.ndarray:
+    """Change of heading over the record.
+
+    Least-squares slope of the unwrapped heading times the duration: the body frame's heading
+    wobbles within each stride, so end-minus-start would mostly measure the stride phase.
+
+    Args:
+        heading: (..., T) body heading (rad).
+        time: (T,) s.
+
+    Returns:
+        (...) heading change (rad), counter-clockwise positive.
+    """
+    unwrapped = np.unwrap(np.asarray(heading, dtype=np.float64), axis=-1)
+    centred_time = time - time.mean()
+    slope = (unwrapped - unwrapped.mean(axis=-1, keepdims=True)) @ centred_time / (centred_time @ centred_time)
+    return slope * (time[-1] - time[0])
+
+
+def foot_slip(foot_pos: np.ndarray, contact: np.ndarray, time: np.ndarray) -> np.ndarray:
+    """Mean horizontal speed of feet while in contact.
+
+    Uses every sample interval during which a foot is in contact at both ends.
+
+    Args:
+        foot_pos: (..., T, N, 2, 3) foot tip positions (m).
+        contact: (..., T, N, 2) bool foot contact.
+        time: (T,) s.
+
+    Returns:
+        (...) mean slip speed (m/s); NaN when no foot is ever in contact over an interval.
+    """
+    foot_pos = np.asarray(foot_pos, dtype=np.float64)
+    contact = np.asarray(contact, dtype=bool)
+    dt = np.diff(time)[:, None, None]  # (T-1, 1, 1)
+    speed = np.linalg.norm(np.diff(foot_pos[..., :2], axis=-4), axis=-1) / dt  # (..., T-1, N, 2)
+    both = contact[..., 1:, :, :] & contact[..., :-1, :, :]
+    count = both.sum(axis=(-3, -2, -1))
+    total = np.where(both, speed, 0.0).sum(axis=(-3, -2, -1))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(count > 0, total / count, np.nan)
+
+
+def fell(
+    height: np.ndarray,
+    pitch: np.ndarray,
+    roll: np.ndarray,
+    time: np.ndarray,
+    nominal_height: float,
+    height_fraction: float = DEFAULT_FALL_HEIGHT_FRACTION,
+    min_duration_s: float = DEFAULT_FALL_DURATION_S,
+    max_tilt_rad: float = DEFAULT_FALL_TILT_RAD,
+) -> np.ndarray:
+    """Whether the body fell.
+
+    A trial fell if its body height stayed below ``height_fraction * nominal_height`` for at
+    least ``min_duration_s`` without interruption, or if ``|pitch|`` or ``|roll|`` of the body
+    frame exceeded ``max_tilt_rad`` at any sample. NaN heights (no ground) never count as low.
+
+    Args:
+        height: (..., T) body height above ground (m).
+        pitch: (..., T) body pitch (rad).
+        roll: (..., T) body roll (rad).
+        time: (T,) s.
+        nominal_height: standing height of the body origin (m).
+        height_fraction: low-height threshold as a fraction of ``nominal_height``.
+        min_duration_s: how long the body must stay low (s).
+        max_tilt_rad: tilt limit (rad).
+
+    Returns:
+        (...) bool.
+    """
+    height = np.asarray(height, dtype=np.float64)
+    low = height < height_fraction * nominal_height
+    index = np.arange(low.shape[-1])
+    last_high = np.maximum.accumulate(np.where(low, -1, index), axis=-1)
+    run_start = np.clip(last_high + 1, 0, low.shape[-1] - 1)
+    low_for = np.where(low, time - time[run_start], -np.inf)
+    too_low = np.any(low_for >= min_duration_s, axis=-1)
+    tilted = np.any((np.abs(pitch) > max_tilt_rad) | (np.abs(roll) > max_tilt_rad), axis=-1)
+    return too_low | tilted
+
+
+def diverged(obs: dict) -> np.ndarray:
+    """Whether each trial diverged (``obs['diverged']`` set at any step).
+
+    Args:
+        obs: observation dict with ``diverged`` (..., T) bool.
+
+    Returns:
+        (...) bool.
+    """
+    return np.any(np.asarray(obs["diverged"], dtype=bool), axis=-1)
+
+
+# ----------------------------------------------------------------------------------------------
+# Trial and batch summaries.
+
+
+def summarize_batch(
+    obs: dict,
+    phaser: Phaser,
+    *,
+    nominal_height: float,
+    body_length: float,
+    transient_s: float = DEFAULT_TRANSIENT_S,
+    lock_threshold_rad: float = DEFAULT_LOCK_THRESHOLD_RAD,
+    hold_periods: float = DEFAULT_HOLD_PERIODS,
+    steady_periods: float = DEFAULT_STEADY_PERIODS,
+    fall_height_fraction: float = DEFAULT_FALL_HEIGHT_FRACTION,
+    fall_duration_s: float = DEFAULT_FALL_DURATION_S,
+    fall_tilt_rad: float = DEFAULT_FALL_TILT_RAD,
+) -> dict[str, np.ndarray]:
+    """Gait statistics of a batch of trials, one record per trial.
+
+    Phase statistics (lock time, contraction) use the whole record from ``time[0]``; the
+    period, steady-state, locomotion and posture statistics use the samples after
+    ``transient_s`` (the steady-state error only its last ``steady_periods`` periods); the fall
+    criterion uses the whole record. Trials that diverged (or hold non-finite data) get NaN for
+    every float metric, ``fell = False`` and ``diverged = True``.
+
+    Args:
+        obs: observation dict with a leading batch axis B on every array (``time`` may be (T,)
+            or (B, T) with identical rows); see the module docstring. N >= 2.
+        phaser: Phaser trained on :func:`segment_signals` at the same sampling rate (e.g. by
+            :func:`fit_phaser_from_obs`).
+        nominal_height: standing height of the body origin above ground (m), for the fall test.
+        body_length: body length (m), for the speed in body lengths per period.
+        transient_s: initial time (s) left out of the steady statistics.
+        lock_threshold_rad: phase-error threshold of the lock (rad).
+        hold_periods: periods the error must stay below the threshold.
+        steady_periods: periods at the end over which the steady-state error is taken.
+        fall_height_fraction: see :func:`fell`.
+        fall_duration_s: see :func:`fell`.
+        fall_tilt_rad: see :func:`fell`.
+
+    Returns:
+        dict of (B,) arrays keyed by :data:`SUMMARY_KEYS`: ``speed_mps``,
+        ``speed_body_lengths_per_period``, ``heading_drift_rad``, ``period_s``,
+        ``lock_time_periods``, ``steady_error_mean_rad``, ``steady_error_std_rad``,
+        ``steady_phase_difference_rad`` (circular mean of the even/odd difference over the
+        steady window), ``neighbour_plv`` (:func:`neighbour_plv` after the transient),
+        ``contraction_rate``, ``height_mean_m``, ``height_std_m``, ``pitch_mean_rad``,
+        ``pitch_std_rad``, ``pitch_maxabs_rad``, ``roll_mean_rad``, ``roll_std_rad``,
+        ``roll_maxabs_rad``, ``foot_slip_mps``, ``contact_fraction`` (share of foot samples in
+        contact, the duty factor), ``fell`` (bool), ``diverged`` (bool).
+    """
+    time = _time_axis(obs["time"])
+    seg_pos = np.asarray(obs["seg_pos"], dtype=np.float64)
+    if seg_pos.ndim != 4:
+        raise ValueError("summarize_batch expects seg_pos of shape (B, T, N, 3)")
+    batch, samples, num_segments, _ = seg_pos.shape
+    if num_segments < 2:
+        raise ValueError("gait statistics need N >= 2 segments")
+    steady = time >= time[0] + transient_s
+    if steady.sum() < 2:
+        raise ValueError("transient_s leaves fewer than 2 samples")
+
+    signals = segment_signals(obs)  # (B, N, 7, T)
+    bad = diverged(obs) | ~np.all(np.isfinite(signals), axis=(1, 2, 3))
+    bad |= ~np.all(np.isfinite(seg_pos), axis=(1, 2, 3))
+    signals[bad] = 0.0  # keeps the batched transform free of NaN; results are discarded
+    phases = phaser.phase_batch(signals.reshape(batch * num_segments, *signals.shape[2:]))
+    phases = phases.reshape(batch, num_segments, samples)
+
+    difference = even_odd_phase_difference(phases)  # (B, T)
+    error = phase_error(difference)
+    period = np.median(gait_period(phases[..., steady], time[steady]), axis=-1)
+    lock = lock_time_periods(error, time, period, lock_threshold_rad, hold_periods)
+    steady_mean, steady_std = steady_state_error(error, time, period, steady_periods)
+    in_window = _window_mask(time, period, steady_periods)
+    steady_phasor = np.sum(np.where(in_window, np.exp(1j * difference), 0.0), axis=-1)
+    steady_difference = np.where(in_window.any(axis=-1), np.angle(steady_phasor), np.nan)
+    contraction = contraction_rate(error, time, period, lock_threshold_rad, hold_periods)
+
+    ground_z = np.broadcast_to(np.asarray(obs["ground_z"], dtype=np.float64), (batch, samples))
+    seg_zaxis = np.asarray(obs["seg_zaxis"], dtype=np.float64)
+    pose = posture(seg_pos, seg_zaxis, ground_z)  # (B, T) each
+    origin, x_axis, _, _ = body_frame(seg_pos[:, steady], seg_zaxis[:, steady])
+    foot_pos = np.asarray(obs["foot_pos"], dtype=np.float64)
+    contact = np.asarray(obs["contact"], dtype=bool)
+    speed = forward_speed(origin, x_axis, time[steady])
+
+    record = {
+        "speed_mps": speed,
+        "speed_body_lengths_per_period": speed * period / body_length,
+        "heading_drift_rad": heading_drift(pose["heading"][:, steady], time[steady]),
+        "period_s": period,
+        "lock_time_periods": lock,
+        "steady_error_mean_rad": steady_mean,
+        "steady_error_std_rad": steady_std,
+        "steady_phase_difference_rad": _wrap(steady_difference),
+        "neighbour_plv": neighbour_plv(phases[..., steady]),
+        "contraction_rate": contraction,
+        "foot_slip_mps": foot_slip(foot_pos[:, steady], contact[:, steady], time[steady]),
+        "contact_fraction": contact[:, steady].mean(axis=(1, 2, 3)),
+    }
+    for name, unit in (("height", "m"), ("pitch", "rad"), ("roll", "rad")):
+        values = pose[name][:, steady]
+        record[f"{name}_mean_{unit}"] = values.mean(axis=-1)
+        record[f"{name}_std_{unit}"] = values.std(axis=-1)
+        if name != "height":
+            record[f"{name}_maxabs_{unit}"] = np.abs(values).max(axis=-1)
+    record["fell"] = fell(
+        pose["height"],
+        pose["pitch"],
+        pose["roll"],
+        time,
+        nominal_height,
+        fall_height_fraction,
+        fall_duration_s,
+        fall_tilt_rad,
+    )
+    record["diverged"] = bad
+    summary = {}
+    for key in SUMMARY_KEYS:
+        if key in _BOOL_KEYS:
+            summary[key] = np.asarray(record[key], dtype=bool) & (~bad if key == "fell" else True)
+        else:
+            summary[key] = np.where(bad, np.nan, np.asarray(record[key], dtype=np.float64))
+    return summary
+
+
+def summarize_trial(
+    obs: dict,
+    phaser: Phaser,
+    *,
+    nominal_height: float,
+    body_length: float,
+    transient_s: float = DEFAULT_TRANSIENT_S,
+    **options,
+) -> dict[str, float]:
+    """Gait statistics of one trial as a flat record.
+
+    Args:
+        obs: observation dict of one trial (no batch axis); see the module docstring.
+        phaser: Phaser trained on :func:`segment_signals` at the same sampling rate.
+        nominal_height: standing height of the body origin above ground (m).
+        body_length: body length (m).
+        transient_s: initial time (s) left out of the steady statistics.
+        **options: further keyword arguments of :func:`summarize_batch` (thresholds, fall
+            criterion).
+
+    Returns:
+        dict keyed by :data:`SUMMARY_KEYS`; floats, except ``fell`` and ``diverged`` (bool).
+        A diverged trial has NaN for every float and ``diverged = True``.
+    """
+    batched = {key: np.asarray(value)[None] for key, value in obs.items()}
+    batched["time"] = np.asarray(obs["time"])
+    summary = summarize_batch(
+        batched,
+        phaser,
+        nominal_height=nominal_height,
+        body_length=body_length,
+        transient_s=transient_s,
+        **options,
+    )
+    return {
+        key: bool(value[0]) if key in _BOOL_KEYS else float(value[0]) for key, value in summary.items()
+    }
+
+
+def fit_phaser_from_obs(
+    observations: Sequence[dict],
+    order: int = DEFAULT_ORDER,
+    *,
+    transient_s: float = 0.0,
+    **fit_options,
+) -> Phaser:
+    """Train one Phaser on the 7-D signals of all segments of the given trials.
+
+    Every segment of every non-diverged trial becomes one training trial of
+    :meth:`Phaser.fit` (all segments share one oscillator model, so their phases are
+    comparable).
+
+    Args:
+        observations: observation dicts, each of one trial or of a batch (leading axis B).
+        order: Fourier order of the Phaser.
+        transient_s: initial time (s) of each trial left out of the training data.
+        **fit_options: further keyword arguments of :meth:`Phaser.fit`.
+
+    Returns:
+        The trained :class:`Phaser`.
+
+    Raises:
+        ValueError: if no non-diverged trial remains.
+    """
+    trials = []
+    for obs in observations:
+        time = _time_axis(obs["time"])
+        keep = time >= time[0] + transient_s
+        signals = segment_signals(obs)  # (N, 7, T) or (B, N, 7, T)
+        bad = diverged(obs)
+        if signals.ndim == 3:
+            signals, bad = signals[None], np.atleast_1d(bad)
+        for trial_signals, trial_bad in zip(signals, bad):
+            if trial_bad or not np.all(np.isfinite(trial_signals)):
+                continue
+            trials.extend(list(trial_signals[..., keep]))
+    if not trials:
+        raise ValueError("no usable (non-diverged) trial to train the Phaser on")
+    return Phaser.fit(trials, order=order, **fit_options)
