@@ -1,0 +1,44 @@
+"""``python -m segwalk_mjx.bench``: same as ``segwalk bench``."""
+
+import argparse
+import sys
+
+from segwalk_mjx.bench.bench import BenchSettings, run_bench
+
+QUICK = dict(segments=(3,), terrains=("flat",), batches=(4,), seconds=0.2, cpu_seconds=0.2, repeats=1,
+             cpu_trials_per_core=1)
+
+
+def add_arguments(p: argparse.ArgumentParser):
+    p.add_argument("--quick", action="store_true", help="tiny CPU configuration (CI), same table shape")
+    p.add_argument("--segments", type=int, nargs="+")
+    p.add_argument("--terrains", nargs="+")
+    p.add_argument("--batches", type=int, nargs="+")
+    p.add_argument("--seconds", type=float, help="simulated seconds per trial for (a), (b)")
+    p.add_argument("--cpu-seconds", type=float, help="simulated seconds per trial for (c), (d)")
+    p.add_argument("--iterations", type=int)
+    p.add_argument("--ls-iterations", type=int)
+    p.add_argument("--skip-cpu", action="store_true", help="skip rows (c), (d)")
+    p.add_argument("--out", default="bench_record.json", help="JSON record path")
+
+
+def settings_from(args) -> BenchSettings:
+    kw = dict(QUICK) if args.quick else {}
+    for name in ("segments", "terrains", "batches", "seconds", "cpu_seconds", "iterations", "ls_iterations"):
+        v = getattr(args, name)
+        if v is not None:
+            kw[name] = tuple(v) if isinstance(v, list) else v
+    kw["skip_cpu"] = args.skip_cpu
+    return BenchSettings(**kw)
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(prog="segwalk bench", description=__doc__)
+    add_arguments(p)
+    args = p.parse_args(argv)
+    run_bench(settings_from(args), args.out)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,300 @@
+"""``segwalk bench``: throughput of the engine against its alternatives, side by side, one host.
+
+Rows (env-steps/s = trials x physics steps / wall second; sim s per wall s = that x dt):
+  (a) engine: FSM + motor profile + MJX physics + per-trial terrain + observations, at each batch;
+  (b) bare ``mjx.step`` on the same batched model with open-loop sinusoidal controls (ceiling);
+  (c) CPU MuJoCo ``mujoco.rollout`` on all host cores, same model/solver, open-loop controls;
+  (d) the paper's way: CPU MuJoCo stepped from Python with the reference FSM, one process per core.
+Every row also reports whether any trial diverged (a diverging configuration is flagged, never
+reported as fast). Timings are medians of ``repeats`` runs after a warm-up call; the warm-up
+call's extra time is the compile time.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import multiprocessing as mp
+import os
+import platform
+import statistics
+import time
+
+import numpy as np
+
+from segwalk_mjx.control.params import ControllerParams
+from segwalk_mjx.model.builder import PhysicsConfig, RobotConfig
+from segwalk_mjx.terrain.generators import TERRAIN_CODES
+
+
+@dataclasses.dataclass
+class BenchSettings:
+    segments: tuple = (3, 8)
+    terrains: tuple = ("flat", "rough")
+    batches: tuple = (1024, 4096, 16384)
+    seconds: float = 2.0  # simulated per trial in (a), (b)
+    cpu_seconds: float = 2.0  # simulated per trial in (c), (d)
+    cpu_trials_per_core: int = 2
+    repeats: int = 3
+    iterations: int = 4
+    ls_iterations: int = 8
+    obs_every: int = 20
+    skip_cpu: bool = False
+
+
+def _median_time(fn, repeats):
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def _peak_bytes():
+    import jax
+
+    try:
+        stats = jax.devices()[0].memory_stats() or {}
+        return stats.get("peak_bytes_in_use")
+    except Exception:  # CPU backends may not report
+        return None
+
+
+def bench_engine(robot: RobotConfig, terrain: str, batch: int, s: BenchSettings) -> dict:
+    from segwalk_mjx.sim.rollout import SimConfig, Simulator, trial_keys
+
+    sim = Simulator(SimConfig(robot=robot, duration=s.seconds, obs_every=s.obs_every))
+    keys = trial_keys(0, np.arange(batch))
+    codes = np.full(batch, TERRAIN_CODES[terrain])
+    params = ControllerParams()
+    t0 = time.perf_counter()
+    out = sim.rollout(keys, params, codes)
+    first = time.perf_counter() - t0
+    med = _median_time(lambda: sim.rollout(keys, params, codes), s.repeats)
+    steps = batch * sim.cfg.n_steps
+    return dict(
+        row="a_engine",
+        batch=batch,
+        steps_per_s=steps / med,
+        wall_s=med,
+        compile_s=max(0.0, first - med),
+        diverged=int(out["diverged"].sum()),
+        peak_bytes_per_env=(_peak_bytes() or 0) / batch,
+    )
+
+
+def bench_bare_mjx(robot: RobotConfig, terrain: str, batch: int, s: BenchSettings) -> dict:
+    import jax
+    import jax.numpy as jnp
+    from mujoco import mjx
+
+    from segwalk_mjx.sim.rollout import SimConfig, Simulator, trial_keys
+
+    sim = Simulator(SimConfig(robot=robot, duration=s.seconds, obs_every=s.obs_every))
+    keys = trial_keys(0, np.arange(batch))
+    codes = jnp.full(batch, TERRAIN_CODES[terrain], jnp.int32)
+    params = ControllerParams(*[jnp.full(batch, v, jnp.float32) for v in ControllerParams()])
+    st0 = sim.initial_states(keys, params, codes)
+    heights = sim.terrain(keys, codes)
+    mb = sim._batched_model(heights, codes)
+    axes = sim._batched_axes
+    n_steps = sim.cfg.n_steps
+    phase = jnp.linspace(0, 2 * np.pi, sim.mj_model.nu)
+    qpos_ctrl0 = st0.profile.position.reshape(batch, -1)
+
+    @jax.jit
+    def run(d):
+        def step(d, t):
+            ctrl = qpos_ctrl0 + 0.3 * jnp.sin(2 * np.pi * 0.8 * t * sim.cfg.dt + phase)
+            d = jax.vmap(mjx.step, in_axes=(axes, 0))(mb, d.replace(ctrl=ctrl))
+            return d, None
+
+        d, _ = jax.lax.scan(step, d, jnp.arange(n_steps))
+        return d
+
+    t0 = time.perf_counter()
+    d = run(st0.data)
+    jax.block_until_ready(d.qpos)
+    first = time.perf_counter() - t0
+    med = _median_time(lambda: jax.block_until_ready(run(st0.data).qpos), s.repeats)
+    bad = int((~jnp.isfinite(d.qpos).all(axis=1)).sum())
+    return dict(row="b_bare_mjx_step", batch=batch, steps_per_s=batch * n_steps / med, wall_s=med,
+                compile_s=max(0.0, first - med), diverged=bad)
+
+
+def bench_cpu_rollout(robot: RobotConfig, terrain: str, s: BenchSettings) -> dict:
+    import mujoco
+    from mujoco import rollout
+
+    from segwalk_mjx.model.builder import build_model
+    from segwalk_mjx.terrain.generators import heights_numpy, to_hfield_data
+
+    m = build_model(robot)
+    m.hfield_data[:] = np.asarray(to_hfield_data(heights_numpy(0, terrain, robot.grid), robot.grid))
+    nthread = os.cpu_count() or 1
+    batch = nthread * 8
+    n_steps = int(round(s.cpu_seconds / robot.physics.timestep))
+    datas = [mujoco.MjData(m) for _ in range(nthread)]
+    d = mujoco.MjData(m)
+    d.qpos[2] += 0.01
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    state0 = np.zeros(mujoco.mj_stateSize(m, spec))
+    mujoco.mj_getState(m, d, state0, spec)
+    t = np.arange(n_steps) * robot.physics.timestep
+    phase = np.linspace(0, 2 * np.pi, m.nu)
+    ctrl = (np.clip(-0.6 + 0.3 * np.sin(2 * np.pi * 0.8 * t[:, None] + phase), -0.6, 0.6))[None]
+    ctrl = np.repeat(ctrl, batch, axis=0)
+    init = np.repeat(state0[None], batch, axis=0)
+    rollout.rollout(m, datas, init[:nthread], ctrl[:nthread, :10], persistent_pool=True)
+    out = {}
+
+    def go():
+        st, _ = rollout.rollout(m, datas, init, ctrl, persistent_pool=True)
+        out["st"] = st
+
+    med = _median_time(go, s.repeats)
+    bad = int((~np.isfinite(out["st"][:, -1]).all(axis=1)).sum())
+    return dict(row="c_cpu_mujoco_rollout", batch=batch, threads=nthread, steps_per_s=batch * n_steps / med,
+                wall_s=med, diverged=bad)
+
+
+def _reference_worker(args):
+    robot, terrain, seconds, seed = args
+    from segwalk_mjx.control.initial import STANCE_ROLL_RANGE
+    from segwalk_mjx.control.reference import LegFSM, ReferenceController, ReferenceProfile, SegmentFSM, YawFSM
+    from segwalk_mjx.model.builder import ModelIndex, build_model
+    from segwalk_mjx.terrain.generators import heights_numpy, to_hfield_data
+
+    import mujoco
+
+    m = build_model(robot)
+    m.hfield_data[:] = np.asarray(to_hfield_data(heights_numpy(seed, terrain, robot.grid), robot.grid))
+    d = mujoco.MjData(m)
+    n = robot.n_segments
+    idx = ModelIndex.from_model(m, n)
+    rng = np.random.default_rng(seed)
+    p = ControllerParams()
+    dt = m.opt.timestep
+    roll0 = rng.uniform(*STANCE_ROLL_RANGE, size=(n, 2))
+    d.qpos[idx.roll_qpos] = roll0
+    d.qpos[2] = 0.15 + 0.01 + max(0.0, float(heights_numpy(seed, terrain, robot.grid).max()))
+    segs = [SegmentFSM(YawFSM("SYNC", int(rng.choice([-1, 1]))), [LegFSM("STAND", r) for r in roll0[i]]) for i in range(n)]
+    ctrl = ReferenceController(segs, p, dt)
+    profiles = [[ReferenceProfile(0.0), ReferenceProfile(roll0[i, 0]), ReferenceProfile(roll0[i, 1])] for i in range(n)]
+    n_steps = int(round(seconds / dt))
+    t0 = time.perf_counter()
+    for _ in range(n_steps):
+        contact = d.sensordata[idx.touch_adr] > p.contact_threshold
+        yt, rt = ctrl.step(d.qpos[idx.yaw_qpos], d.qpos[idx.roll_qpos], contact)
+        for i in range(n):
+            d.ctrl[idx.yaw_act[i]] = profiles[i][0].step(yt[i], p.motor_max_speed, p.motor_max_accel, dt)
+            for j in range(2):
+                d.ctrl[idx.roll_act[i, j]] = profiles[i][1 + j].step(rt[i][j], p.motor_max_speed, p.motor_max_accel, dt)
+        mujoco.mj_step(m, d)
+    return n_steps, time.perf_counter() - t0, bool(np.isfinite(d.qpos).all())
+
+
+def bench_cpu_reference(robot: RobotConfig, terrain: str, s: BenchSettings) -> dict:
+    nproc = os.cpu_count() or 1
+    jobs = [(robot, terrain, s.cpu_seconds, i) for i in range(nproc * s.cpu_trials_per_core)]
+    ctx = mp.get_context("spawn")
+    with ctx.Pool(nproc) as pool:
+        pool.map(_reference_worker, jobs[:nproc])  # warm-up: imports and model build
+        t0 = time.perf_counter()
+        res = pool.map(_reference_worker, jobs)
+        wall = time.perf_counter() - t0
+    steps = sum(r[0] for r in res)
+    return dict(row="d_cpu_reference_fsm", batch=len(jobs), processes=nproc, steps_per_s=steps / wall, wall_s=wall,
+                diverged=sum(not r[2] for r in res))
+
+
+def run_bench(s: BenchSettings, out_path: str | None = None, log=print) -> dict:
+    import jax
+    import mujoco
+
+    rows = []
+    for n in s.segments:
+        robot = RobotConfig(n, physics=PhysicsConfig(iterations=s.iterations, ls_iterations=s.ls_iterations))
+        for terrain in s.terrains:
+            case = dict(n_segments=n, terrain=terrain)
+            for b in s.batches:
+                for fn in (bench_engine, bench_bare_mjx):
+                    r = {**case, **fn(robot, terrain, b, s)}
+                    rows.append(r)
+                    log(_fmt(r))
+            if not s.skip_cpu:
+                for fn in (bench_cpu_rollout, bench_cpu_reference):
+                    r = {**case, **fn(robot, terrain, s)}
+                    rows.append(r)
+                    log(_fmt(r))
+    dev = jax.devices()[0]
+    record = dict(
+        date=time.strftime("%Y-%m-%d %H:%M:%S"),
+        device=getattr(dev, "device_kind", str(dev)),
+        platform=dev.platform,
+        host_cpus=os.cpu_count(),
+        host=platform.node(),
+        versions=dict(jax=jax.__version__, mujoco=mujoco.__version__),
+        settings=dataclasses.asdict(s),
+        rows=rows,
+    )
+    _ratios(record)
+    log(table(record))
+    if out_path:
+        with open(out_path, "w") as f:
+            json.dump(record, f, indent=1, default=float)
+    return record
+
+
+def _ratios(record):
+    """Per (N, terrain): engine at its best batch vs (b) at the same batch, (c) and (d)."""
+    out = []
+    keys = sorted({(r["n_segments"], r["terrain"]) for r in record["rows"]})
+    for n, terr in keys:
+        rows = [r for r in record["rows"] if (r["n_segments"], r["terrain"]) == (n, terr)]
+        eng = [r for r in rows if r["row"] == "a_engine"]
+        if not eng:
+            continue
+        best = max(eng, key=lambda r: r["steps_per_s"])
+        bare = [r for r in rows if r["row"] == "b_bare_mjx_step" and r["batch"] == best["batch"]]
+        cpu = {r["row"]: r for r in rows if r["row"].startswith(("c_", "d_"))}
+        out.append(
+            dict(
+                n_segments=n,
+                terrain=terr,
+                best_batch=best["batch"],
+                engine_steps_per_s=best["steps_per_s"],
+                vs_bare_mjx=best["steps_per_s"] / bare[0]["steps_per_s"] if bare else None,
+                vs_cpu_rollout=best["steps_per_s"] / cpu["c_cpu_mujoco_rollout"]["steps_per_s"] if "c_cpu_mujoco_rollout" in cpu else None,
+                vs_cpu_reference=best["steps_per_s"] / cpu["d_cpu_reference_fsm"]["steps_per_s"] if "d_cpu_reference_fsm" in cpu else None,
+            )
+        )
+    record["ratios"] = out
+
+
+def _fmt(r):
+    extra = f" compile {r['compile_s']:.1f}s" if "compile_s" in r else ""
+    mem = f" mem/env {r['peak_bytes_per_env'] / 1e3:.0f} kB" if r.get("peak_bytes_per_env") else ""
+    return (f"N={r['n_segments']} {r['terrain']:6s} {r['row']:22s} batch {r['batch']:6d} "
+            f"{r['steps_per_s']:12,.0f} steps/s diverged {r['diverged']}{extra}{mem}")
+
+
+def table(record) -> str:
+    lines = [f"device: {record['device']} ({record['platform']}), host CPUs {record['host_cpus']}, "
+             f"jax {record['versions']['jax']}, mujoco {record['versions']['mujoco']}",
+             "| N | terrain | row | batch | env-steps/s | sim-s/wall-s | diverged | compile s |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    dt = 0.002
+    for r in record["rows"]:
+        comp = f"{r['compile_s']:.1f}" if "compile_s" in r else "-"
+        lines.append(f"| {r['n_segments']} | {r['terrain']} | {r['row']} | {r['batch']} | {r['steps_per_s']:,.0f} | "
+                     f"{r['steps_per_s'] * dt:,.0f} | {r['diverged']} | {comp} |")
+    lines += ["", "| N | terrain | best batch | engine env-steps/s | / bare mjx.step | / CPU rollout | / CPU reference FSM |",
+              "| --- | --- | --- | --- | --- | --- | --- |"]
+    for q in record.get("ratios", []):
+        def f(x):
+            return "-" if x is None else f"{x:.2f}"
+        lines.append(f"| {q['n_segments']} | {q['terrain']} | {q['best_batch']} | {q['engine_steps_per_s']:,.0f} | "
+                     f"{f(q['vs_bare_mjx'])} | {f(q['vs_cpu_rollout'])} | {f(q['vs_cpu_reference'])} |")
+    return "\n".join(lines)
