@@ -1,0 +1,82 @@
+"""Terrain generators: deterministic per key, each checked for its defining property."""
+
+import math
+
+import jax
+import numpy as np
+import pytest
+
+from segwalk_mjx.terrain import generators as terrain
+from segwalk_mjx.terrain.grid import DEFAULT_GRID as GRID
+
+
+def centre_row(h):
+    return np.asarray(h)[GRID.nrow // 2]
+
+
+@pytest.mark.parametrize("name", terrain.TERRAIN_NAMES)
+def test_deterministic_per_key_and_in_hfield_range(name):
+    code = terrain.TERRAIN_CODES[name]
+    a = terrain.terrain_heights(jax.random.key(7), code)
+    b = terrain.terrain_heights(jax.random.key(7), code)
+    assert a.shape == (GRID.nrow, GRID.ncol)
+    np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    data = np.asarray(terrain.to_hfield_data(a))
+    assert data.shape == (GRID.nrow * GRID.ncol,) and data.min() >= 0 and data.max() <= 1
+    # data * z_max reproduces the heights (no clipping of any shipped terrain)
+    np.testing.assert_allclose(data.reshape(GRID.nrow, GRID.ncol) * GRID.z_max, np.asarray(a), atol=1e-6)
+
+
+@pytest.mark.parametrize("name", ["rough", "hill", "stairs"])
+def test_different_keys_give_different_terrain(name):
+    code = terrain.TERRAIN_CODES[name]
+    a = terrain.terrain_heights(jax.random.key(1), code)
+    b = terrain.terrain_heights(jax.random.key(2), code)
+    assert np.abs(np.asarray(a) - np.asarray(b)).max() > 1e-3
+
+
+def test_hill_slopes_span_plus_minus_13_3_degrees():
+    h = centre_row(terrain.hill(jax.random.key(3)))
+    slope_deg = np.degrees(np.arctan(np.diff(h) / GRID.cell))
+    assert slope_deg.max() == pytest.approx(13.3, abs=0.3)
+    assert slope_deg.min() == pytest.approx(-13.3, abs=0.3)
+    # quadratic: the slope changes linearly across the hill
+    inside = np.flatnonzero(h > 1e-3)[2:-2]  # away from the two kinks at the foot of the hill
+    curvature = h[inside - 1] - 2 * h[inside] + h[inside + 1]
+    assert np.allclose(curvature, curvature.mean(), atol=1e-5) and curvature.mean() < 0
+    assert (h >= 0).all() and np.asarray(terrain.hill(jax.random.key(3))).std(axis=0).max() < 1e-6  # uniform in y
+
+
+def test_stairs_are_ten_up_ten_down_of_0_2_by_0_04():
+    h = centre_row(terrain.stairs(jax.random.key(5)))
+    jumps = np.diff(h)
+    risers = jumps[np.abs(jumps) > 1e-4]
+    assert len(risers) == 20
+    np.testing.assert_allclose(risers[:10], 0.04, atol=1e-6)
+    np.testing.assert_allclose(risers[10:], -0.04, atol=1e-6)
+    edges = np.flatnonzero(np.abs(jumps) > 1e-4)
+    treads = np.diff(edges) * GRID.cell
+    np.testing.assert_allclose(treads[:9], 0.2, atol=GRID.cell + 1e-9)  # 0.2 m treads to one cell
+    assert h.max() == pytest.approx(0.4, abs=1e-6)
+
+
+def test_rough_statistics_and_correlation_length():
+    fields = [np.asarray(terrain.rough(jax.random.key(s))) for s in range(4)]
+    for f in fields:
+        assert f.min() == pytest.approx(0.0, abs=1e-6) and f.max() == pytest.approx(0.3, abs=1e-5)
+    # Squared-exponential covariance: autocorrelation at lag l is exp(-1/2) = 0.61.
+    lag = int(round(terrain.ROUGH_CORR_LENGTH / GRID.cell))
+    acs = []
+    for f in fields:
+        z = f - f.mean()
+        acs.append((z[:, :-lag] * z[:, lag:]).mean() / z.var())
+    assert np.mean(acs) == pytest.approx(math.exp(-0.5), abs=0.06)
+    # heights have a spread of a few centimetres (peak-to-peak 0.3 m over ~700 correlation cells)
+    assert 0.02 < np.mean([f.std() for f in fields]) < 0.08
+
+
+def test_height_lookup_matches_grid():
+    h = terrain.stairs(jax.random.key(5))
+    xs, ys = GRID.xs(), GRID.ys()
+    for c, r in [(10, 20), (100, 60), (200, 5)]:
+        assert float(terrain.height_at(h, xs[c], ys[r])) == pytest.approx(float(h[r, c]), abs=1e-6)
