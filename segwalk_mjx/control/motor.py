@@ -22,7 +22,8 @@ class ProfileState(NamedTuple):
 def profile_step(state: ProfileState, goal, v_max, a_max, dt: float) -> ProfileState:
     """Advance every profile by one control step toward ``goal`` (rad)."""
     error = goal - state.position
-    v_des = jnp.sign(error) * jnp.minimum(v_max, jnp.sqrt(2.0 * a_max * jnp.abs(error)))
+    v_stop = a_max * dt * (jnp.sqrt(0.25 + 2.0 * jnp.abs(error) / (a_max * dt * dt)) - 0.5)
+    v_des = jnp.sign(error) * jnp.minimum(v_max, v_stop)
     dv = jnp.clip(v_des - state.velocity, -a_max * dt, a_max * dt)
     v_new = state.velocity + dv
     p_new = state.position + v_new * dt

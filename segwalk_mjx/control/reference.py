@@ -167,8 +167,11 @@ class ReferenceController:
 class ReferenceProfile:
     """Trapezoidal velocity profile of one actuator (Dynamixel-style), plain Python floats.
 
-    Each step: the desired velocity points at the goal with magnitude min(v_max, sqrt(2 a |e|))
+    Each step: the desired velocity points at the goal with magnitude min(v_max, v_stop(|e|))
     (cruise, or the braking curve that stops exactly at the goal: triangular for short moves);
+    v_stop is the discrete-time braking curve, the largest speed from which slowing by a dt per
+    step covers at most the distance e: a dt (sqrt(1/4 + 2 e / (a dt^2)) - 1/2), which tends to
+    the continuous sqrt(2 a e) and, unlike it, does not chatter near the goal;
     the velocity moves toward it by at most a * dt (so it stays continuous when the goal jumps);
     the position integrates the new velocity. A step that would cross the goal at a speed
     below 2 a dt lands on it and stops.
@@ -180,7 +183,8 @@ class ReferenceProfile:
 
     def step(self, goal: float, v_max: float, a_max: float, dt: float) -> float:
         error = goal - self.position
-        v_des = math.copysign(min(v_max, math.sqrt(2.0 * a_max * abs(error))), error)
+        v_stop = a_max * dt * (math.sqrt(0.25 + 2.0 * abs(error) / (a_max * dt * dt)) - 0.5)
+        v_des = math.copysign(min(v_max, v_stop), error)
         dv = min(max(v_des - self.velocity, -a_max * dt), a_max * dt)
         v_new = self.velocity + dv
         p_new = self.position + v_new * dt
