@@ -94,9 +94,7 @@ def test_lock_time_of_exponential_decay():
     # Too short a hold after the crossing: not locked.
     short = time < (expected + 2.0) * period
     assert np.isnan(lock_time_periods(error[short], time[short], period, hold_periods=3))
-    assert lock_time_periods(error[short], time[short], period, hold_periods=1) == pytest.approx(
-        expected, abs=0.02
-    )
+    assert lock_time_periods(error[short], time[short], period, hold_periods=1) == pytest.approx(expected, abs=0.02)
     # A late excursion above the threshold moves the lock after it.
     bumped = error.copy()
     late = np.searchsorted(time, 4.0)
@@ -114,9 +112,20 @@ def test_lock_time_of_exponential_decay():
     )
 
 
+def test_contraction_starts_at_peak():
+    period = 1.0
+    time = np.arange(0.0, 10.0, 0.01)
+    # The error first rises for 0.3 periods, then decays by a factor 0.4 per period.
+    decay = 2.0 * 0.4 ** (time - 0.3)
+    error = np.where(time < 0.3, 0.5 + 1.5 * time / 0.3, decay)
+    assert contraction_rate(error, time, period) == pytest.approx(0.4, rel=1e-6)
+    # A pre-lock window too short after the peak is not estimable.
+    assert np.isnan(contraction_rate(np.where(time < 0.1, 1.0, 0.05), time, period))
+
+
 def test_steady_state_error_window():
     time = np.arange(0.0, 10.0, 0.01)
-    error = np.where(time >= 7.0, 0.1 + 0.02 * np.sin(40 * time), 1.0)
+    error = np.where(time >= 6.5, 0.1 + 0.02 * np.sin(2 * np.pi * 5.0 * time), 1.0)  # whole cycles
     mean, std = steady_state_error(error, time, period=1.0, last_periods=3)
     assert mean == pytest.approx(0.1, abs=2e-3)
     assert std == pytest.approx(0.02 / np.sqrt(2), rel=0.05)
@@ -159,8 +168,12 @@ def test_foot_slip():
 # |lag(t) - pi| = |lag0 - pi| exp(-t / tau).
 
 
-def synthetic_obs(rng, initial_lags, num_segments=4, noise=1e-3):
-    """Batched observation dict of trials with the given initial neighbour lags (rad)."""
+def synthetic_obs(rng, initial_lags, num_segments=4, noise=1e-3, bob=0.003):
+    """Batched observation dict of trials with the given initial neighbour lags (rad).
+
+    ``noise`` (m or rad) is added to the measured channels, ``bob`` (m) is the vertical
+    oscillation amplitude of each segment.
+    """
     time = np.arange(0.0, DURATION_S, 1.0 / RATE_HZ)
     lags = np.pi + (np.asarray(initial_lags)[:, None] - np.pi) * np.exp(-time / LAG_TAU_S)
     start = rng.uniform(0.0, 2.0 * np.pi, size=(len(initial_lags), 1, 1))
@@ -170,7 +183,7 @@ def synthetic_obs(rng, initial_lags, num_segments=4, noise=1e-3):
 
     seg_pos = np.zeros((batch, samples, num_segments, 3))
     seg_pos[..., 0] = SPEED_MPS * time[None, :, None] - SPACING_M * segment  # head first
-    seg_pos[..., 2] = HEIGHT_M + 0.003 * np.sin(phase)
+    seg_pos[..., 2] = HEIGHT_M + bob * np.sin(phase)
     seg_zaxis = np.zeros_like(seg_pos)
     seg_zaxis[..., 2] = 1.0
 
@@ -209,7 +222,7 @@ def trained_phaser():
 
 def test_segment_signals_shape_and_frame_invariance():
     rng = np.random.default_rng(1)
-    obs = single(synthetic_obs(rng, [np.pi], noise=0.0), 0)
+    obs = single(synthetic_obs(rng, [np.pi], noise=0.0, bob=0.0), 0)
     signals = segment_signals(obs)
     assert signals.shape == (4, 7, int(DURATION_S * RATE_HZ))
     # Left foot x = 0.06 cos(phi) along the body, yaw = 0.5 sin(phi).
@@ -232,7 +245,9 @@ def test_summarize_batch_synthetic(trained_phaser):
     rng = np.random.default_rng(99)
     initial_lags = np.array([0.3, 1.2, 2.0, 4.0])
     obs = synthetic_obs(rng, initial_lags)
-    summary = summarize_batch(obs, trained_phaser, nominal_height=HEIGHT_M, body_length=0.8, transient_s=5.0)
+    summary = summarize_batch(
+        obs, trained_phaser, nominal_height=HEIGHT_M, body_length=0.8, transient_s=5.0, phase_backend="numpy"
+    )
     assert set(summary) == set(SUMMARY_KEYS)
     assert all(value.shape == (4,) for value in summary.values())
     expected_lock = LAG_TAU_S * np.log(np.abs(initial_lags - np.pi) / 0.3) * FREQUENCY_HZ
@@ -255,8 +270,22 @@ def test_summarize_batch_synthetic(trained_phaser):
     np.testing.assert_allclose(summary["contact_fraction"], 0.5, atol=0.05)
     assert np.all(np.isfinite(summary["foot_slip_mps"]))
     assert not summary["fell"].any() and not summary["diverged"].any()
+    # Chunked processing gives the same records.
+    chunked = summarize_batch(
+        obs,
+        trained_phaser,
+        nominal_height=HEIGHT_M,
+        body_length=0.8,
+        transient_s=5.0,
+        chunk_trials=3,
+        phase_backend="numpy",
+    )
+    for key in SUMMARY_KEYS:
+        np.testing.assert_allclose(chunked[key], summary[key], rtol=1e-6, atol=1e-6)
     # The single-trial summary is the same record.
-    record = summarize_trial(single(obs, 2), trained_phaser, nominal_height=HEIGHT_M, body_length=0.8, transient_s=5.0)
+    record = summarize_trial(
+        single(obs, 2), trained_phaser, nominal_height=HEIGHT_M, body_length=0.8, transient_s=5.0, phase_backend="numpy"
+    )
     for key in SUMMARY_KEYS:
         np.testing.assert_allclose(record[key], summary[key][2], rtol=1e-6, atol=1e-6)
     assert isinstance(record["fell"], bool) and isinstance(record["speed_mps"], float)
@@ -265,13 +294,14 @@ def test_summarize_batch_synthetic(trained_phaser):
 def test_diverged_trial_gives_nans(trained_phaser):
     rng = np.random.default_rng(5)
     obs = synthetic_obs(rng, [0.5, 2.0, 1.0])
-    reference = summarize_batch(obs, trained_phaser, nominal_height=HEIGHT_M, body_length=0.8, transient_s=5.0)
+    options = {"nominal_height": HEIGHT_M, "body_length": 0.8, "transient_s": 5.0, "phase_backend": "numpy"}
+    reference = summarize_batch(obs, trained_phaser, **options)
     # Trial 1 diverges at step 800: NaN state from there (a frozen copy would do as well).
     step = 800
     obs["diverged"][1, step:] = True
     for key in ("seg_pos", "foot_pos", "yaw", "roll"):
         obs[key][1, step:] = np.nan
-    summary = summarize_batch(obs, trained_phaser, nominal_height=HEIGHT_M, body_length=0.8, transient_s=5.0)
+    summary = summarize_batch(obs, trained_phaser, **options)
     assert summary["diverged"].tolist() == [False, True, False]
     assert summary["fell"][1] == np.False_
     for key in SUMMARY_KEYS:
@@ -279,7 +309,7 @@ def test_diverged_trial_gives_nans(trained_phaser):
             continue
         assert np.isnan(summary[key][1]), key
         np.testing.assert_allclose(summary[key][[0, 2]], reference[key][[0, 2]], rtol=1e-6, atol=1e-9)
-    record = summarize_trial(single(obs, 1), trained_phaser, nominal_height=HEIGHT_M, body_length=0.8, transient_s=5.0)
+    record = summarize_trial(single(obs, 1), trained_phaser, **options)
     assert record["diverged"] is True
     assert all(np.isnan(value) for key, value in record.items() if key not in ("fell", "diverged"))
 
@@ -291,3 +321,22 @@ def test_fit_phaser_skips_diverged_and_requires_data():
     with pytest.raises(ValueError):
         fit_phaser_from_obs([obs])
     assert gait.diverged(obs).tolist() == [True, True]
+
+
+def test_simulator_style_flags(trained_phaser):
+    # The simulator returns a per-trial final flag ``diverged`` (B,) next to ``diverged_series``
+    # (B, T), a time axis starting one sample after t = 0 and extra integer state codes.
+    rng = np.random.default_rng(8)
+    obs = synthetic_obs(rng, [0.5, 2.0])
+    obs["time"] = obs["time"] + 1.0 / RATE_HZ
+    obs["diverged_series"] = obs.pop("diverged")
+    obs["diverged_series"][0, 1500:] = True
+    obs["diverged"] = obs["diverged_series"].any(axis=-1)
+    obs["yaw_code"] = np.zeros(obs["yaw"].shape, dtype=np.int8)
+    summary = summarize_batch(obs, trained_phaser, nominal_height=HEIGHT_M, body_length=0.8, transient_s=5.0)
+    assert summary["diverged"].tolist() == [True, False]
+    assert np.isnan(summary["speed_mps"][0]) and np.isfinite(summary["speed_mps"][1])
+    del obs["diverged_series"]  # the per-trial flag alone is enough
+    assert gait.diverged(obs).tolist() == [True, False]
+    record = summarize_trial(single(obs, 1), trained_phaser, nominal_height=HEIGHT_M, body_length=0.8, transient_s=5.0)
+    assert record["diverged"] is False and np.isfinite(record["lock_time_periods"])

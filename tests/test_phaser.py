@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import pickle
+
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
@@ -33,7 +35,7 @@ def naive_hilbert_phase(channel: np.ndarray) -> np.ndarray:
 def best_naive_error(trials: list[np.ndarray], truths: list[np.ndarray]) -> float:
     """Mean over trials of the naive single-channel Hilbert error, best channel."""
     per_channel = [
-        np.mean([rms_circular_error(naive_hilbert_phase(x[c]), t) for x, t in zip(trials, truths)])
+        np.mean([rms_circular_error(naive_hilbert_phase(x[c]), t) for x, t in zip(trials, truths, strict=True)])
         for c in range(trials[0].shape[0])
     ]
     return float(min(per_channel))
@@ -108,6 +110,7 @@ VDP_SAMPLES = 2000  # 100 s, about 14 cycles of the 7.1 s period (measured in th
 
 
 def van_der_pol(_, state, mu=VDP_MU):
+    """Right-hand side of x'' - mu (1 - x^2) x' + x = 0 as a first-order system."""
     x, v = state
     return [v, mu * (1.0 - x * x) * v - x]
 
@@ -123,9 +126,7 @@ def van_der_pol_cycle():
     period = float(np.mean(np.diff(crossings)))
     start = float(crossings[0])
     span = period + VDP_DT * VDP_SAMPLES + 1.0
-    cycle = solve_ivp(
-        van_der_pol, (start, start + span), settle.sol(start), rtol=1e-10, atol=1e-10, dense_output=True
-    )
+    cycle = solve_ivp(van_der_pol, (start, start + span), settle.sol(start), rtol=1e-10, atol=1e-10, dense_output=True)
     return cycle, period, start
 
 
@@ -149,7 +150,7 @@ def test_stuart_landau_nonuniform_phase_speed():
     trials, truths = stuart_landau_trials(rng, 10)
     phaser = Phaser.fit(trials[:6])
     held_out, held_truth = trials[6:], truths[6:]
-    errors = [rms_circular_error(phaser.phase(x), t) for x, t in zip(held_out, held_truth)]
+    errors = [rms_circular_error(phaser.phase(x), t) for x, t in zip(held_out, held_truth, strict=True)]
     naive = best_naive_error(held_out, held_truth)
     print(f"Stuart-Landau: Phaser RMS {np.round(errors, 4)} rad, best naive Hilbert {naive:.4f} rad")
     assert max(errors) < ACCURACY_RAD
@@ -162,7 +163,7 @@ def test_van_der_pol_limit_cycle(van_der_pol_cycle):
     trials, truths = van_der_pol_trials(rng, cycle, period, start, 10)
     phaser = Phaser.fit(trials[:6])
     held_out, held_truth = trials[6:], truths[6:]
-    errors = [rms_circular_error(phaser.phase(x), t) for x, t in zip(held_out, held_truth)]
+    errors = [rms_circular_error(phaser.phase(x), t) for x, t in zip(held_out, held_truth, strict=True)]
     naive = best_naive_error(held_out, held_truth)
     print(f"van der Pol (T={period:.3f} s): Phaser RMS {np.round(errors, 4)} rad, best naive {naive:.4f} rad")
     assert max(errors) < ACCURACY_RAD
@@ -258,17 +259,18 @@ def test_round_trip_and_defaults():
     trials, _ = stuart_landau_trials(rng, 3)
     phaser = Phaser.fit(trials)
     assert phaser.order == DEFAULT_ORDER
+    phaser.phase(trials[0], backend="jax")  # compiles and caches the jax evaluator
+    pickled = pickle.loads(pickle.dumps(phaser))
+    np.testing.assert_allclose(pickled.phase(trials[1], backend="numpy"), phaser.phase(trials[1], backend="numpy"))
     clone = Phaser.from_dict(phaser.to_dict())
-    np.testing.assert_allclose(
-        clone.phase(trials[0], backend="numpy"), phaser.phase(trials[0], backend="numpy")
-    )
+    np.testing.assert_allclose(clone.phase(trials[0], backend="numpy"), phaser.phase(trials[0], backend="numpy"))
 
 
 def test_second_harmonic_channel_is_switched_off():
     rng = np.random.default_rng(8)
     trials, truths = stuart_landau_trials(rng, 6)
     # Append a channel oscillating at twice the frequency: its protophase winds twice a cycle.
-    doubled = [np.vstack([x, np.cos(2.0 * t)]) for x, t in zip(trials, truths)]
+    doubled = [np.vstack([x, np.cos(2.0 * t)]) for x, t in zip(trials, truths, strict=True)]
     with pytest.warns(RuntimeWarning, match="switched off"):
         phaser = Phaser.fit(doubled[:4])
     assert not phaser.active[-1]

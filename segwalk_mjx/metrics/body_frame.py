@@ -26,9 +26,7 @@ def _normalize(vectors: np.ndarray) -> np.ndarray:
     return vectors / np.where(norm > _TINY, norm, 1.0)
 
 
-def body_frame(
-    seg_pos: np.ndarray, seg_zaxis: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def body_frame(seg_pos: np.ndarray, seg_zaxis: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Virtual body frame O_G of a segmented body.
 
     Args:
@@ -42,6 +40,8 @@ def body_frame(
         y_axis: (..., 3) unit lateral axis ``z_axis x x_axis`` (left).
         z_axis: (..., 3) unit up axis, orthogonal to ``x_axis``.
 
+        Poses with non-finite positions give NaN axes.
+
     Raises:
         ValueError: if the shapes disagree or N < 2.
     """
@@ -54,8 +54,11 @@ def body_frame(
     origin = seg_pos.mean(axis=-2)
     centred = seg_pos - origin[..., None, :]
     covariance = np.einsum("...ni,...nj->...ij", centred, centred)
+    # Non-finite poses (a diverged simulation) give NaN axes instead of a LinAlgError.
+    finite = np.all(np.isfinite(covariance), axis=(-2, -1))
+    covariance = np.where(finite[..., None, None], covariance, np.eye(3))
     _, vectors = np.linalg.eigh(covariance)  # eigenvalues ascending
-    x_axis = vectors[..., :, -1]
+    x_axis = np.where(finite[..., None], vectors[..., :, -1], np.nan)
     # Orient tail -> head: the PCA eigenvector's sign is arbitrary.
     head_minus_tail = seg_pos[..., 0, :] - seg_pos[..., -1, :]
     sign = np.where(np.einsum("...i,...i->...", x_axis, head_minus_tail) < 0, -1.0, 1.0)

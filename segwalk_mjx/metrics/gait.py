@@ -14,8 +14,14 @@ key            shape             meaning
 ``roll``       (T, N, 2)         rad, leg roll motor angles
 ``contact``    (T, N, 2)         bool, foot contact
 ``ground_z``   (T,)              m, terrain height under the body centroid (NaN: no ground)
-``diverged``   (T,)              bool, true from the step the trial diverged on
+``diverged``   (T,) or ()        bool, true from the step the trial diverged on (after it the
+                                 data are frozen copies), or one flag per trial; a (T,)
+                                 ``diverged_series`` takes precedence when present
 =============  ================  ===========================================================
+
+Time: the simulator's time axis starts one sample interval after the trial's start t = 0;
+lock times are counted from ``start_time`` (default 0) and transients end at
+``start_time + transient_s``.
 
 Phase locking follows the paper: each segment's phase comes from a :class:`Phaser` applied to
 its 7-D signal (:func:`segment_signals`); the even/odd phase difference is
@@ -56,7 +62,7 @@ DEFAULT_FALL_TILT_RAD = np.deg2rad(60.0)
 # Contraction-rate fit: errors below this floor are left out of the log fit (log of ~0 is
 # dominated by estimation noise), and at least this much pre-lock data is needed.
 CONTRACTION_ERROR_FLOOR_RAD = 1e-3
-CONTRACTION_MIN_PERIODS = 0.5
+CONTRACTION_MIN_PERIODS = 0.25
 CONTRACTION_MIN_SAMPLES = 5
 
 SUMMARY_KEYS = (
@@ -222,12 +228,14 @@ def lock_time_periods(
     period: np.ndarray,
     threshold: float = DEFAULT_LOCK_THRESHOLD_RAD,
     hold_periods: float = DEFAULT_HOLD_PERIODS,
+    start_time: float = 0.0,
 ) -> np.ndarray:
     """Time to phase lock, in gait periods.
 
     The lock time is the first sample time after which the error stays below ``threshold`` up
     to the end of the record, provided that the rest of the record lasts at least
-    ``hold_periods`` periods. It is measured from ``time[0]``.
+    ``hold_periods`` periods. It is measured from ``start_time`` (the trial's start, t = 0 for
+    the simulator's time axis, whose first sample is one sample interval later).
 
     Args:
         error: (..., T) phase error (rad); NaN counts as not locked.
@@ -235,10 +243,11 @@ def lock_time_periods(
         period: (...) gait period (s).
         threshold: lock threshold (rad).
         hold_periods: the error must stay below the threshold for at least this many periods.
+        start_time: time (s) the lock time is counted from.
 
     Returns:
-        (...) ``(t_lock - time[0]) / period``; NaN if the record never locks (or the period is
-        not finite).
+        (...) ``(t_lock - start_time) / period``; NaN if the record never locks (or the period
+        is not finite).
     """
     error = np.asarray(error, dtype=np.float64)
     time = np.asarray(time, dtype=np.float64)
@@ -251,7 +260,7 @@ def lock_time_periods(
     lock_time = time[first]
     held = (time[-1] - lock_time) >= hold_periods * period
     with np.errstate(invalid="ignore", divide="ignore"):
-        periods = (lock_time - time[0]) / period
+        periods = (lock_time - start_time) / period
     return np.where(any_lock & held & np.isfinite(periods), periods, np.nan)
 
 
@@ -288,13 +297,17 @@ def contraction_rate(
     period: np.ndarray,
     threshold: float = DEFAULT_LOCK_THRESHOLD_RAD,
     hold_periods: float = DEFAULT_HOLD_PERIODS,
+    start_time: float = 0.0,
 ) -> np.ndarray:
     """Per-period decay factor of the phase error before lock.
 
-    Least-squares fit of ``log(error)`` against time in periods over the samples before the
-    lock time (:func:`lock_time_periods`; the whole record if it never locks), leaving out
-    errors below :data:`CONTRACTION_ERROR_FLOOR_RAD`. The result ``exp(slope)`` is the factor by
-    which the error shrinks per period: < 1 contracting, about 1 neutral, > 1 diverging.
+    Least-squares fit of ``log(error)`` against time in periods over the decay before lock:
+    from the largest error before the lock time up to the lock time (:func:`lock_time_periods`;
+    to the end of the record if it never locks), leaving out errors below
+    :data:`CONTRACTION_ERROR_FLOOR_RAD`. Starting at the peak skips the initial rise that random
+    initial phases often show in the first fraction of a period. The result ``exp(slope)`` is the
+    factor by which the error shrinks per period: < 1 contracting, about 1 neutral, > 1
+    diverging.
 
     Args:
         error: (..., T) phase error (rad).
@@ -302,20 +315,24 @@ def contraction_rate(
         period: (...) gait period (s).
         threshold: lock threshold (rad), as in :func:`lock_time_periods`.
         hold_periods: hold time (periods), as in :func:`lock_time_periods`.
+        start_time: time origin (s), as in :func:`lock_time_periods`.
 
     Returns:
         (...) decay factor per period; NaN when fewer than
         :data:`CONTRACTION_MIN_SAMPLES` samples or less than :data:`CONTRACTION_MIN_PERIODS`
-        periods precede the lock (e.g. already locked at the start).
+        periods lie between the peak and the lock (e.g. already locked at the start).
     """
     error = np.asarray(error, dtype=np.float64)
     time = np.asarray(time, dtype=np.float64)
     period = np.asarray(period, dtype=np.float64)
-    lock = lock_time_periods(error, time, period, threshold, hold_periods)
+    lock = lock_time_periods(error, time, period, threshold, hold_periods, start_time)
     with np.errstate(invalid="ignore", divide="ignore"):
-        periods = (time - time[0]) / period[..., None]  # (..., T)
+        periods = (time - start_time) / period[..., None]  # (..., T)
         end = np.where(np.isnan(lock), np.inf, lock)[..., None]
-        use = (periods < end) & (error > CONTRACTION_ERROR_FLOOR_RAD) & np.isfinite(error)
+        before_lock = (periods < end) & np.isfinite(error)
+        peak = np.argmax(np.where(before_lock, error, -np.inf), axis=-1)[..., None]
+        after_peak = np.arange(error.shape[-1]) >= peak
+        use = before_lock & after_peak & (error > CONTRACTION_ERROR_FLOOR_RAD)
         log_error = np.log(np.where(use, error, 1.0))
         count = use.sum(axis=-1)
         weight = use.astype(np.float64)
@@ -439,15 +456,25 @@ def fell(
 
 
 def diverged(obs: dict) -> np.ndarray:
-    """Whether each trial diverged (``obs['diverged']`` set at any step).
+    """Whether each trial diverged.
+
+    Reads ``obs['diverged']`` either per sample, (..., T) bool set from the step of divergence
+    on, or per trial, (...) bool (the simulator's final flag); a per-sample
+    ``obs['diverged_series']`` takes precedence when present.
 
     Args:
-        obs: observation dict with ``diverged`` (..., T) bool.
+        obs: observation dict with ``seg_pos`` (..., T, N, 3) and ``diverged``.
 
     Returns:
         (...) bool.
     """
-    return np.any(np.asarray(obs["diverged"], dtype=bool), axis=-1)
+    leading = np.ndim(obs["seg_pos"]) - 3
+    flags = np.asarray(obs.get("diverged_series", obs["diverged"]), dtype=bool)
+    if flags.ndim == leading + 1:
+        return np.any(flags, axis=-1)
+    if flags.ndim == leading:
+        return flags
+    raise ValueError(f"diverged has shape {flags.shape}; expected leading axes {leading} (+ time)")
 
 
 # ----------------------------------------------------------------------------------------------
@@ -467,10 +494,14 @@ def summarize_batch(
     fall_height_fraction: float = DEFAULT_FALL_HEIGHT_FRACTION,
     fall_duration_s: float = DEFAULT_FALL_DURATION_S,
     fall_tilt_rad: float = DEFAULT_FALL_TILT_RAD,
+    start_time: float = 0.0,
+    chunk_trials: int = 256,
+    phase_backend: str = "auto",
 ) -> dict[str, np.ndarray]:
     """Gait statistics of a batch of trials, one record per trial.
 
-    Phase statistics (lock time, contraction) use the whole record from ``time[0]``; the
+    Phase statistics (lock time, contraction) use the whole record, lock times counted from
+    ``start_time``; the
     period, steady-state, locomotion and posture statistics use the samples after
     ``transient_s`` (the steady-state error only its last ``steady_periods`` periods); the fall
     criterion uses the whole record. Trials that diverged (or hold non-finite data) get NaN for
@@ -490,6 +521,12 @@ def summarize_batch(
         fall_height_fraction: see :func:`fell`.
         fall_duration_s: see :func:`fell`.
         fall_tilt_rad: see :func:`fell`.
+        start_time: trial start (s) that lock times are counted from; the simulator's time
+            axis starts one sample interval after t = 0.
+        chunk_trials: trials processed at once (bounds memory: the float64 signals of a chunk
+            take ``chunk_trials * N * 7 * T * 8`` bytes, several times over in temporaries).
+        phase_backend: backend of :meth:`Phaser.phase_batch` (``"auto"``, ``"jax"``,
+            ``"numpy"``).
 
     Returns:
         dict of (B,) arrays keyed by :data:`SUMMARY_KEYS`: ``speed_mps``,
@@ -502,14 +539,63 @@ def summarize_batch(
         ``roll_maxabs_rad``, ``foot_slip_mps``, ``contact_fraction`` (share of foot samples in
         contact, the duty factor), ``fell`` (bool), ``diverged`` (bool).
     """
+    options = {
+        "nominal_height": nominal_height,
+        "body_length": body_length,
+        "transient_s": transient_s,
+        "lock_threshold_rad": lock_threshold_rad,
+        "hold_periods": hold_periods,
+        "steady_periods": steady_periods,
+        "fall_height_fraction": fall_height_fraction,
+        "fall_duration_s": fall_duration_s,
+        "fall_tilt_rad": fall_tilt_rad,
+        "start_time": start_time,
+        "phase_backend": phase_backend,
+    }
     time = _time_axis(obs["time"])
     seg_pos = np.asarray(obs["seg_pos"], dtype=np.float64)
     if seg_pos.ndim != 4:
         raise ValueError("summarize_batch expects seg_pos of shape (B, T, N, 3)")
+    batch = seg_pos.shape[0]
+    if batch > chunk_trials:
+        chunks = []
+        for start in range(0, batch, chunk_trials):
+            part = {key: _batch_slice(value, batch, start, start + chunk_trials) for key, value in obs.items()}
+            part["time"] = time
+            chunks.append(_summarize_chunk(part, phaser, **options))
+        return {key: np.concatenate([c[key] for c in chunks]) for key in SUMMARY_KEYS}
+    return _summarize_chunk(obs, phaser, **options)
+
+
+def _batch_slice(value, batch: int, start: int, stop: int):
+    """``value[start:stop]`` for arrays with a leading batch axis; anything else unchanged."""
+    array = np.asarray(value)
+    return array[start:stop] if array.ndim >= 1 and array.shape[0] == batch else value
+
+
+def _summarize_chunk(
+    obs: dict,
+    phaser: Phaser,
+    *,
+    nominal_height: float,
+    body_length: float,
+    transient_s: float,
+    lock_threshold_rad: float,
+    hold_periods: float,
+    steady_periods: float,
+    fall_height_fraction: float,
+    fall_duration_s: float,
+    fall_tilt_rad: float,
+    start_time: float,
+    phase_backend: str,
+) -> dict[str, np.ndarray]:
+    """:func:`summarize_batch` on one chunk of trials."""
+    time = _time_axis(obs["time"])
+    seg_pos = np.asarray(obs["seg_pos"], dtype=np.float64)
     batch, samples, num_segments, _ = seg_pos.shape
     if num_segments < 2:
         raise ValueError("gait statistics need N >= 2 segments")
-    steady = time >= time[0] + transient_s
+    steady = time >= start_time + transient_s
     if steady.sum() < 2:
         raise ValueError("transient_s leaves fewer than 2 samples")
 
@@ -517,18 +603,18 @@ def summarize_batch(
     bad = diverged(obs) | ~np.all(np.isfinite(signals), axis=(1, 2, 3))
     bad |= ~np.all(np.isfinite(seg_pos), axis=(1, 2, 3))
     signals[bad] = 0.0  # keeps the batched transform free of NaN; results are discarded
-    phases = phaser.phase_batch(signals.reshape(batch * num_segments, *signals.shape[2:]))
+    phases = phaser.phase_batch(signals.reshape(batch * num_segments, *signals.shape[2:]), backend=phase_backend)
     phases = phases.reshape(batch, num_segments, samples)
 
     difference = even_odd_phase_difference(phases)  # (B, T)
     error = phase_error(difference)
     period = np.median(gait_period(phases[..., steady], time[steady]), axis=-1)
-    lock = lock_time_periods(error, time, period, lock_threshold_rad, hold_periods)
+    lock = lock_time_periods(error, time, period, lock_threshold_rad, hold_periods, start_time)
     steady_mean, steady_std = steady_state_error(error, time, period, steady_periods)
     in_window = _window_mask(time, period, steady_periods)
     steady_phasor = np.sum(np.where(in_window, np.exp(1j * difference), 0.0), axis=-1)
     steady_difference = np.where(in_window.any(axis=-1), np.angle(steady_phasor), np.nan)
-    contraction = contraction_rate(error, time, period, lock_threshold_rad, hold_periods)
+    contraction = contraction_rate(error, time, period, lock_threshold_rad, hold_periods, start_time)
 
     ground_z = np.broadcast_to(np.asarray(obs["ground_z"], dtype=np.float64), (batch, samples))
     seg_zaxis = np.asarray(obs["seg_zaxis"], dtype=np.float64)
@@ -612,9 +698,7 @@ def summarize_trial(
         transient_s=transient_s,
         **options,
     )
-    return {
-        key: bool(value[0]) if key in _BOOL_KEYS else float(value[0]) for key, value in summary.items()
-    }
+    return {key: bool(value[0]) if key in _BOOL_KEYS else float(value[0]) for key, value in summary.items()}
 
 
 def fit_phaser_from_obs(
@@ -622,6 +706,7 @@ def fit_phaser_from_obs(
     order: int = DEFAULT_ORDER,
     *,
     transient_s: float = 0.0,
+    start_time: float = 0.0,
     **fit_options,
 ) -> Phaser:
     """Train one Phaser on the 7-D signals of all segments of the given trials.
@@ -633,7 +718,8 @@ def fit_phaser_from_obs(
     Args:
         observations: observation dicts, each of one trial or of a batch (leading axis B).
         order: Fourier order of the Phaser.
-        transient_s: initial time (s) of each trial left out of the training data.
+        transient_s: time (s) after ``start_time`` left out of the training data.
+        start_time: trial start (s).
         **fit_options: further keyword arguments of :meth:`Phaser.fit`.
 
     Returns:
@@ -645,12 +731,12 @@ def fit_phaser_from_obs(
     trials = []
     for obs in observations:
         time = _time_axis(obs["time"])
-        keep = time >= time[0] + transient_s
+        keep = time >= start_time + transient_s
         signals = segment_signals(obs)  # (N, 7, T) or (B, N, 7, T)
         bad = diverged(obs)
         if signals.ndim == 3:
             signals, bad = signals[None], np.atleast_1d(bad)
-        for trial_signals, trial_bad in zip(signals, bad):
+        for trial_signals, trial_bad in zip(signals, bad, strict=True):
             if trial_bad or not np.all(np.isfinite(trial_signals)):
                 continue
             trials.extend(list(trial_signals[..., keep]))

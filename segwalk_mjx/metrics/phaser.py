@@ -28,25 +28,30 @@ Algorithm (training, :meth:`Phaser.fit`, numpy on the host):
    phase in radians.
 
 Evaluation (:meth:`Phaser.phase`, :meth:`Phaser.phase_batch`) applies the stored means, scales,
-flips, offsets, Fourier coefficients and projector to new data, vectorised over a batch axis
-with FFT-based Hilbert transforms (``scipy.fft``, chunked to bound memory).
+flips, offsets, Fourier coefficients and projector to new data, vectorised over a batch axis with
+FFT-based Hilbert transforms, in chunks that bound memory: jit-compiled jax (default; float32,
+jax's default device) or numpy (float64). Both run the same functions as training.
 
-Default order: ``DEFAULT_ORDER = 6``. The corrections only need to represent a smooth,
-monotone re-parametrisation of the cycle; orders 4-8 reach the noise floor on the synthetic
-oscillators of the tests, while higher orders start fitting noise and the finite-sample wobble
-of the density estimate when a trial holds only a few cycles (the paper's trials hold about
-7-20 cycles). Order 6 is the middle of that range.
+Default order: ``DEFAULT_ORDER = 6``. Measured on the tests' oscillators (noise 0.05, 1 or 3
+training trials of 6-16 cycles), the held-out error is flat within about 3% for orders 3-8,
+order 1-2 under-fits the skewed van der Pol cycle (order 1: 0.21 rad against 0.035), and orders
+of 12-20 slowly lose accuracy as they fit noise in the density estimate. Order 6 sits in the flat
+range and leaves room for the sharper protophase density of a gait whose channels all rest
+during static controller states (STAND, SYNC). Each trial should hold at least about 7 cycles;
+the density fits use whole cycles only (first to last Poincare crossing of each trial), because
+a partial cycle biases the density by about one over the number of cycles.
 
 Edge effects: the Hilbert transform of a finite record is unreliable within about one cycle of
 either end. Before the transform each row is padded (``pad_fraction`` of its length on both
 sides) by *periodic continuation*: the period in samples is measured from a first, unpadded
 Hilbert pass (winding rate over the middle half of the record), and the pad repeats the first
 (last) measured period, interpolated at fractional periods. For a locked oscillator this is a
-near exact continuation, so the edge error is small; where the record is shorter than about two
-periods, even reflection (``numpy.pad`` mode ``reflect``) is used instead. Training additionally
-drops ``trim_cycles`` cycles at both ends of each trial from every fit (density, PCA, section),
-so the stored parameters are not biased by edge samples. Errors of the first and last cycle of
-an evaluated record are still somewhat larger than in the interior.
+near exact continuation, so the edge error is small (on the tests' oscillators the first and
+last eighth of a record have the same error as the middle); where the record is shorter than
+about two periods, even reflection (``numpy.pad`` mode ``reflect``) is used instead. Training
+additionally drops ``trim_cycles`` (default 0.5) cycles at both ends of each trial from every
+fit. For a record whose rhythm changes (a transient), the continuation is only approximate and
+the first and last cycle carry larger errors.
 """
 
 from __future__ import annotations
@@ -59,7 +64,7 @@ import numpy as np
 import scipy.fft
 
 DEFAULT_ORDER = 6
-DEFAULT_TRIM_CYCLES = 1.0
+DEFAULT_TRIM_CYCLES = 0.5
 DEFAULT_PAD_FRACTION = 0.5
 # A channel whose winding rate differs from the median channel's by more than this factor is
 # switched off (its Hilbert protophase does not wind once per cycle).
@@ -76,7 +81,7 @@ _CHUNK_ELEMENTS = 1 << 22
 
 
 def _fft_module(xp):
-    """FFT functions for ``xp``: scipy.fft (multi-threaded) for numpy, jax.numpy.fft for jax."""
+    """FFT functions for ``xp``: scipy.fft for numpy, jax.numpy.fft for jax."""
     return scipy.fft if xp is np else xp.fft
 
 
@@ -419,6 +424,13 @@ class Phaser:
     remove_row_mean: bool
     samples_per_cycle: float
 
+    def __getstate__(self) -> dict:
+        # The compiled jax evaluator is a cache, not state: drop it so the Phaser pickles.
+        return {key: value for key, value in self.__dict__.items() if key != "_jitted"}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+
     @property
     def num_channels(self) -> int:
         """Number of input channels D."""
@@ -503,9 +515,7 @@ class Phaser:
         median_rate = float(np.median(abs_rate[active]))
         if not median_rate > 0:
             raise ValueError("channels do not oscillate: cannot estimate a phase")
-        consistent = (abs_rate < rate_tolerance * median_rate) & (
-            abs_rate > median_rate / rate_tolerance
-        )
+        consistent = (abs_rate < rate_tolerance * median_rate) & (abs_rate > median_rate / rate_tolerance)
         if np.any(active & ~consistent):
             warnings.warn(
                 f"Phaser.fit: channels {np.nonzero(active & ~consistent)[0].tolist()} wind at a "
@@ -529,7 +539,7 @@ class Phaser:
             interiors.append((trim, n - trim))
 
         # 3. Poincare section: upward zero crossing of the first principal component.
-        interior_z = np.concatenate([z[:, a:b] for z, (a, b) in zip(zs, interiors)], axis=1)
+        interior_z = np.concatenate([z[:, a:b] for z, (a, b) in zip(zs, interiors, strict=True)], axis=1)
         covariance = np.cov(interior_z[active])
         covariance = np.atleast_2d(covariance)
         _, vectors = np.linalg.eigh(covariance)
@@ -539,8 +549,7 @@ class Phaser:
         section_weights[active] = principal
         hysteresis = SECTION_HYSTERESIS * float(np.std(section_weights @ interior_z))
         crossings = [
-            _section_crossings(section_weights @ z, hysteresis, a, b)
-            for z, (a, b) in zip(zs, interiors)
+            _section_crossings(section_weights @ z, hysteresis, a, b) for z, (a, b) in zip(zs, interiors, strict=True)
         ]
         if sum(c.size for c in crossings) == 0:
             warnings.warn(
@@ -548,13 +557,20 @@ class Phaser:
                 RuntimeWarning,
                 stacklevel=2,
             )
+        # The density fits below need whole cycles: a partial cycle over-weights part of the
+        # cycle by about 1 / (cycles in the trial). Cut each trial from its first to its last
+        # section crossing (trials with fewer than 2 crossings keep their trimmed interior).
+        interiors = [
+            (int(np.ceil(c[0])), int(np.floor(c[-1])) + 1) if c.size >= 2 else interval
+            for c, interval in zip(crossings, interiors, strict=True)
+        ]
 
         flipped = [flip[:, None] * theta for theta in protophases]
         channel_offset = np.array(
             [
                 _circular_mean(
                     np.concatenate(
-                        [_interp_rows(theta[d : d + 1], c)[0] for theta, c in zip(flipped, crossings)]
+                        [_interp_rows(theta[d : d + 1], c)[0] for theta, c in zip(flipped, crossings, strict=True)]
                     )
                 )
                 for d in range(num_channels)
@@ -564,41 +580,35 @@ class Phaser:
 
         # 4. Per-channel Fourier correction from the pooled density of the protophase.
         units = [_channel_units(a, flip, channel_offset) for a in analytics]  # exp(i theta_d)
-        interior_units = np.concatenate([u[:, a:b] for u, (a, b) in zip(units, interiors)], axis=1)
+        interior_units = np.concatenate([u[:, a:b] for u, (a, b) in zip(units, interiors, strict=True)], axis=1)
         channel_coefficients = _density_coefficients(interior_units, order)
         channel_coefficients[~active] = 0.0
 
         # 5. Combine channels by PCA of [rho cos phi; rho sin phi].
         features = [
-            _channel_features(a, u, channel_coefficients, active) for a, u in zip(analytics, units)
+            _channel_features(a, u, channel_coefficients, active) for a, u in zip(analytics, units, strict=True)
         ]
-        interior_features = np.concatenate(
-            [f[:, a:b] for f, (a, b) in zip(features, interiors)], axis=1
-        )
+        interior_features = np.concatenate([f[:, a:b] for f, (a, b) in zip(features, interiors, strict=True)], axis=1)
         projector_mean = interior_features.mean(axis=1)
         _, vectors = np.linalg.eigh(np.cov(interior_features))
         projector = vectors[:, -1] + 1j * vectors[:, -2]
         combined = [projector @ (f - projector_mean[:, None]) for f in features]
-        advance = sum(
-            _unwrapped_angle(c)[-1] - _unwrapped_angle(c)[0] for c in combined
-        )
+        advance = sum(_unwrapped_angle(c)[-1] - _unwrapped_angle(c)[0] for c in combined)
         if advance < 0:
             projector = np.conj(projector)
             combined = [np.conj(c) for c in combined]
         combined_units = [_unit(c) for c in combined]
         final_coefficients = _density_coefficients(
-            np.concatenate([u[a:b] for u, (a, b) in zip(combined_units, interiors)]), order
+            np.concatenate([u[a:b] for u, (a, b) in zip(combined_units, interiors, strict=True)]), order
         )
 
         # 6. Phase 0 at the Poincare section.
         phases_no_offset = [
             _unwrapped_angle(c) + _correction(u, final_coefficients)
-            for c, u in zip(combined, combined_units)
+            for c, u in zip(combined, combined_units, strict=True)
         ]
         final_offset = _circular_mean(
-            np.concatenate(
-                [_interp_rows(p[None], c)[0] for p, c in zip(phases_no_offset, crossings)]
-            )
+            np.concatenate([_interp_rows(p[None], c)[0] for p, c in zip(phases_no_offset, crossings, strict=True)])
         )
         return cls(
             mean=mean,
@@ -636,9 +646,7 @@ class Phaser:
             raise ValueError("x must have shape (D, T)")
         return self.phase_batch(x[None], backend=backend)[0]
 
-    def phase_batch(
-        self, x: np.ndarray, *, chunk_rows: int | None = None, backend: str = "auto"
-    ) -> np.ndarray:
+    def phase_batch(self, x: np.ndarray, *, chunk_rows: int | None = None, backend: str = "auto") -> np.ndarray:
         """Phase of a batch of records, vectorised over the batch axis.
 
         Rows are independent: a row holding NaN yields NaN only in that row.
