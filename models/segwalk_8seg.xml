@@ -138,7 +138,7 @@
 
   <worldbody>
     <geom name="terrain" pos="3 0 0" type="hfield" conaffinity="0" material="terrain_mat" hfield="terrain"/>
-    <camera name="follow" target="seg3" quat="0.866032 0.499989 0 0" pos="0.3 -1.6 0.9" mode="trackcom"/>
+    <camera name="follow" target="seg3" quat="0.798635 0.500239 -0.177605 -0.283548" pos="-0.65 -0.8 0.5" mode="trackcom"/>
     <light name="sun" pos="0 0 3" type="directional"/>
     <body name="seg3" pos="-0.3 0 0.116066">
       <joint name="root" type="free"/>

@@ -261,14 +261,17 @@ def build_spec(cfg: RobotConfig) -> mujoco.MjSpec:
     for i in range(n):
         _add_segment_contents(cfg, bodies[i], i)
 
-    cam = spec.worldbody.add_camera(name="follow", pos=[0.3, -1.6, 0.9])
+    # Three-quarter view from behind-left, following the root segment's centre of mass.
+    cam_pos = np.array([-0.65, -0.8, 0.5])
+    forward = -cam_pos / np.linalg.norm(cam_pos)  # looks at the tracked body
+    right = np.cross(forward, [0.0, 0.0, 1.0])
+    right /= np.linalg.norm(right)
+    up = np.cross(right, forward)
+    cam_quat = np.zeros(4)
+    mujoco.mju_mat2Quat(cam_quat, np.stack([right, up, -forward], axis=1).flatten())
+    cam = spec.worldbody.add_camera(name="follow", pos=list(cam_pos), quat=list(cam_quat))
     cam.mode = mujoco.mjtCamLight.mjCAMLIGHT_TRACKCOM
     cam.targetbody = f"seg{root}"
-    cam_quat = np.zeros(4)
-    # Camera x to the right (+x), y up-and-away: it looks along +y and 30 degrees down.
-    cam_mat = np.array([[1, 0, 0], [0, 0.5, -0.866], [0, 0.866, 0.5]]).T
-    mujoco.mju_mat2Quat(cam_quat, cam_mat.T.flatten())
-    cam.quat = cam_quat
 
     # Actuators in a fixed order: per segment yaw, roll L, roll R.
     for i in range(n):

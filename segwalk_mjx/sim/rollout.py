@@ -47,6 +47,7 @@ class SimConfig:
     heading_spread: float = 0.0  # rad, initial heading uniform in [-spread, spread]
     floating_lift: float = 0.5  # m, floating robots start this far above the ground
     drop_clearance: float = 0.003  # m, lowest foot starts this far above the terrain
+    record_qpos: bool = False  # also return qpos per sample (for rendering and replay)
 
     def __post_init__(self):
         if self.control_decimation < 1 or self.obs_every % self.control_decimation:
@@ -99,6 +100,7 @@ class Observation(NamedTuple):
     leg_code: jax.Array  # (N, 2) int8
     ground_z: jax.Array  # () m, terrain height under the segment centroid
     diverged: jax.Array  # () bool
+    qpos: jax.Array | None = None  # (nq,) only with SimConfig.record_qpos
 
 
 class Simulator:
@@ -134,11 +136,11 @@ class Simulator:
             nan_mask = np.zeros(b, bool)
         params = ControllerParams(*[jnp.asarray(np.broadcast_to(v, (b,)), jnp.float32) for v in params])
         obs, final = self._rollout(trial_keys, params, jnp.asarray(terrain_codes, jnp.int32), jnp.asarray(nan_mask))
-        out = {k: np.asarray(v) for k, v in obs._asdict().items()}
+        out = {k: np.asarray(v) for k, v in obs._asdict().items() if v is not None}
         out["time"] = (np.arange(self.cfg.n_samples) + 1) * self.cfg.sample_dt
         out["diverged"] = np.asarray(final.diverged)
         out["diverged_step"] = np.asarray(final.diverged_step)
-        out["diverged_series"] = obs.diverged
+        out["diverged_series"] = np.asarray(obs.diverged)
         return out
 
     def compile_count(self) -> int:
@@ -249,6 +251,7 @@ class Simulator:
             leg_code=st.ctrl.leg_code.astype(jnp.int8),
             ground_z=terrain.height_at(heights, centroid[0], centroid[1], self.cfg.robot.grid),
             diverged=st.diverged,
+            qpos=d.qpos if self.cfg.record_qpos else None,
         )
 
     def _rollout_impl(self, trial_keys, params, codes, nan_mask):
