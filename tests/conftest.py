@@ -22,8 +22,9 @@ def sim3():
     return Simulator(SimConfig(robot=RobotConfig(3), duration=WALK_SECONDS, obs_every=20))
 
 
-def _run(sim, terrain, seed, nan_mask=None, params=ControllerParams()):
+def _run(sim, terrain, seed, nan_mask=None, params=None):
     keys = trial_keys(seed, np.arange(BATCH))
+    params = ControllerParams() if params is None else params
     return sim.rollout(keys, params, np.full(BATCH, TERRAIN_CODES[terrain]), nan_mask=nan_mask)
 
 

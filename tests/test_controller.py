@@ -53,7 +53,7 @@ def params_in_range(draw):
     return validate(p)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _vector_rollout(n):
     """jit(scan(fsm_step)) for n segments: compiled once per n."""
 
@@ -89,7 +89,10 @@ def test_vectorised_fsm_equals_reference(n, params, seed):
 
     delays = tuple(jnp.int32(delay_steps(t, DT)) for t in (params.t_rise, params.t_fall, params.head_sync_delay))
     state0 = fsm.FSMState(
-        jnp.asarray(yaw_code, jnp.int32), jnp.asarray(yaw_steps, jnp.int32), jnp.asarray(leg_code, jnp.int32), jnp.asarray(stance)
+        jnp.asarray(yaw_code, jnp.int32),
+        jnp.asarray(yaw_steps, jnp.int32),
+        jnp.asarray(leg_code, jnp.int32),
+        jnp.asarray(stance),
     )
     jparams = ControllerParams(*[jnp.float32(v) for v in params])
     states, targets = _vector_rollout(n)(state0, yaw, roll, contact, jparams, delays)
@@ -194,4 +197,13 @@ def test_validation_checks_every_trial_of_a_sweep():
     p = DEFAULT_PARAMS._replace(t_rise=np.array([0.1, 0.2, -1.0]))
     with pytest.raises(ParameterError, match=r"t_rise=-1 \(trial 2\)"):
         validate(p)
-    assert set(PARAM_NAMES) >= {"psi_max", "psi_thres", "phi_up", "phi_up_thres", "phi_down", "delta_phi", "t_rise", "t_fall"}
+    assert set(PARAM_NAMES) >= {
+        "psi_max",
+        "psi_thres",
+        "phi_up",
+        "phi_up_thres",
+        "phi_down",
+        "delta_phi",
+        "t_rise",
+        "t_fall",
+    }

@@ -12,8 +12,16 @@ def test_phase_error_decays_and_locks_on_flat_ground(flat_run):
         flat_run, phaser, nominal_height=dims.unloaded_height(-0.8), body_length=3 * dims.SEGMENT_SPACING
     )
     lock = summary["lock_time_periods"]
-    print("lock time (periods)", lock, "steady error (rad)", summary["steady_error_mean_rad"],
-          "period (s)", summary["period_s"], "speed (m/s)", summary["speed_mps"])
+    print(
+        "lock time (periods)",
+        lock,
+        "steady error (rad)",
+        summary["steady_error_mean_rad"],
+        "period (s)",
+        summary["period_s"],
+        "speed (m/s)",
+        summary["speed_mps"],
+    )
     assert np.isfinite(lock).sum() >= 3, lock  # most trials lock
     assert (summary["steady_error_mean_rad"] < 0.3).all()
     assert not summary["fell"].any() and not summary["diverged"].any()

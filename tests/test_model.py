@@ -84,7 +84,9 @@ def test_derived_stiffness_matches_linear_theory_for_small_loads():
 @pytest.mark.parametrize("n", [3, 8])
 def test_committed_mjcf_matches_builder(n):
     path = ROOT / "models" / f"segwalk_{n}seg.xml"
-    assert path.read_text() == model_xml(RobotConfig(n)), f"{path} drifted: run `segwalk model --segments {n} --out {path}`"
+    assert path.read_text() == model_xml(RobotConfig(n)), (
+        f"{path} drifted: run `segwalk model --segments {n} --out {path}`"
+    )
     m = mujoco.MjModel.from_xml_path(str(path))
     assert m.nu == 3 * n
 

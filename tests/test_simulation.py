@@ -1,7 +1,6 @@
 """The batched rollout on CPU: walking, fictive rhythm, per-trial terrain, divergence, no recompiles."""
 
 import numpy as np
-import pytest
 
 from segwalk_mjx.control.params import ControllerParams
 from segwalk_mjx.model import dims
@@ -22,7 +21,9 @@ def adjacent_yaw_correlation(run, last=100):
     """Mean correlation of neighbouring segments' yaw angles over the last samples, shape (B,)."""
     y = run["yaw"][:, -last:]
     n = y.shape[-1]
-    return np.array([np.mean([np.corrcoef(y[b, :, i], y[b, :, i + 1])[0, 1] for i in range(n - 1)]) for b in range(len(y))])
+    return np.array(
+        [np.mean([np.corrcoef(y[b, :, i], y[b, :, i + 1])[0, 1] for i in range(n - 1)]) for b in range(len(y))]
+    )
 
 
 def test_flat_ground_walks_forward_straight_in_anti_phase(flat_run):

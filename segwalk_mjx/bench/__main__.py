@@ -5,8 +5,9 @@ import sys
 
 from segwalk_mjx.bench.bench import BenchSettings, run_bench
 
-QUICK = dict(segments=(3,), terrains=("flat",), batches=(4,), seconds=0.2, cpu_seconds=0.2, repeats=1,
-             cpu_trials_per_core=1)
+QUICK = dict(
+    segments=(3,), terrains=("flat",), batches=(4,), seconds=0.2, cpu_seconds=0.2, repeats=1, cpu_trials_per_core=1
+)
 
 
 def add_arguments(p: argparse.ArgumentParser):

@@ -119,8 +119,14 @@ def bench_bare_mjx(robot: RobotConfig, terrain: str, batch: int, s: BenchSetting
     first = time.perf_counter() - t0
     med = _median_time(lambda: jax.block_until_ready(run(st0.data).qpos), s.repeats)
     bad = int((~jnp.isfinite(d.qpos).all(axis=1)).sum())
-    return dict(row="b_bare_mjx_step", batch=batch, steps_per_s=batch * n_steps / med, wall_s=med,
-                compile_s=max(0.0, first - med), diverged=bad)
+    return dict(
+        row="b_bare_mjx_step",
+        batch=batch,
+        steps_per_s=batch * n_steps / med,
+        wall_s=med,
+        compile_s=max(0.0, first - med),
+        diverged=bad,
+    )
 
 
 def bench_cpu_rollout(robot: RobotConfig, terrain: str, s: BenchSettings) -> dict:
@@ -155,18 +161,24 @@ def bench_cpu_rollout(robot: RobotConfig, terrain: str, s: BenchSettings) -> dic
 
     med = _median_time(go, s.repeats)
     bad = int((~np.isfinite(out["st"][:, -1]).all(axis=1)).sum())
-    return dict(row="c_cpu_mujoco_rollout", batch=batch, threads=nthread, steps_per_s=batch * n_steps / med,
-                wall_s=med, diverged=bad)
+    return dict(
+        row="c_cpu_mujoco_rollout",
+        batch=batch,
+        threads=nthread,
+        steps_per_s=batch * n_steps / med,
+        wall_s=med,
+        diverged=bad,
+    )
 
 
 def _reference_worker(args):
     robot, terrain, seconds, seed = args
+    import mujoco
+
     from segwalk_mjx.control.initial import STANCE_ROLL_RANGE
     from segwalk_mjx.control.reference import LegFSM, ReferenceController, ReferenceProfile, SegmentFSM, YawFSM
     from segwalk_mjx.model.builder import ModelIndex, build_model
     from segwalk_mjx.terrain.generators import heights_numpy, to_hfield_data
-
-    import mujoco
 
     m = build_model(robot)
     m.hfield_data[:] = np.asarray(to_hfield_data(heights_numpy(seed, terrain, robot.grid), robot.grid))
@@ -179,7 +191,9 @@ def _reference_worker(args):
     roll0 = rng.uniform(*STANCE_ROLL_RANGE, size=(n, 2))
     d.qpos[idx.roll_qpos] = roll0
     d.qpos[2] = 0.15 + 0.01 + max(0.0, float(heights_numpy(seed, terrain, robot.grid).max()))
-    segs = [SegmentFSM(YawFSM("SYNC", int(rng.choice([-1, 1]))), [LegFSM("STAND", r) for r in roll0[i]]) for i in range(n)]
+    segs = [
+        SegmentFSM(YawFSM("SYNC", int(rng.choice([-1, 1]))), [LegFSM("STAND", r) for r in roll0[i]]) for i in range(n)
+    ]
     ctrl = ReferenceController(segs, p, dt)
     profiles = [[ReferenceProfile(0.0), ReferenceProfile(roll0[i, 0]), ReferenceProfile(roll0[i, 1])] for i in range(n)]
     n_steps = int(round(seconds / dt))
@@ -205,8 +219,14 @@ def bench_cpu_reference(robot: RobotConfig, terrain: str, s: BenchSettings) -> d
         res = pool.map(_reference_worker, jobs)
         wall = time.perf_counter() - t0
     steps = sum(r[0] for r in res)
-    return dict(row="d_cpu_reference_fsm", batch=len(jobs), processes=nproc, steps_per_s=steps / wall, wall_s=wall,
-                diverged=sum(not r[2] for r in res))
+    return dict(
+        row="d_cpu_reference_fsm",
+        batch=len(jobs),
+        processes=nproc,
+        steps_per_s=steps / wall,
+        wall_s=wall,
+        diverged=sum(not r[2] for r in res),
+    )
 
 
 def run_bench(s: BenchSettings, out_path: str | None = None, log=print) -> dict:
@@ -266,8 +286,12 @@ def _ratios(record):
                 best_batch=best["batch"],
                 engine_steps_per_s=best["steps_per_s"],
                 vs_bare_mjx=best["steps_per_s"] / bare[0]["steps_per_s"] if bare else None,
-                vs_cpu_rollout=best["steps_per_s"] / cpu["c_cpu_mujoco_rollout"]["steps_per_s"] if "c_cpu_mujoco_rollout" in cpu else None,
-                vs_cpu_reference=best["steps_per_s"] / cpu["d_cpu_reference_fsm"]["steps_per_s"] if "d_cpu_reference_fsm" in cpu else None,
+                vs_cpu_rollout=best["steps_per_s"] / cpu["c_cpu_mujoco_rollout"]["steps_per_s"]
+                if "c_cpu_mujoco_rollout" in cpu
+                else None,
+                vs_cpu_reference=best["steps_per_s"] / cpu["d_cpu_reference_fsm"]["steps_per_s"]
+                if "d_cpu_reference_fsm" in cpu
+                else None,
             )
         )
     record["ratios"] = out
@@ -276,25 +300,38 @@ def _ratios(record):
 def _fmt(r):
     extra = f" compile {r['compile_s']:.1f}s" if "compile_s" in r else ""
     mem = f" mem/env {r['peak_bytes_per_env'] / 1e3:.0f} kB" if r.get("peak_bytes_per_env") else ""
-    return (f"N={r['n_segments']} {r['terrain']:6s} {r['row']:22s} batch {r['batch']:6d} "
-            f"{r['steps_per_s']:12,.0f} steps/s diverged {r['diverged']}{extra}{mem}")
+    return (
+        f"N={r['n_segments']} {r['terrain']:6s} {r['row']:22s} batch {r['batch']:6d} "
+        f"{r['steps_per_s']:12,.0f} steps/s diverged {r['diverged']}{extra}{mem}"
+    )
 
 
 def table(record) -> str:
-    lines = [f"device: {record['device']} ({record['platform']}), host CPUs {record['host_cpus']}, "
-             f"jax {record['versions']['jax']}, mujoco {record['versions']['mujoco']}",
-             "| N | terrain | row | batch | env-steps/s | sim-s/wall-s | diverged | compile s |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    lines = [
+        f"device: {record['device']} ({record['platform']}), host CPUs {record['host_cpus']}, "
+        f"jax {record['versions']['jax']}, mujoco {record['versions']['mujoco']}",
+        "| N | terrain | row | batch | env-steps/s | sim-s/wall-s | diverged | compile s |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
     dt = 0.002
     for r in record["rows"]:
         comp = f"{r['compile_s']:.1f}" if "compile_s" in r else "-"
-        lines.append(f"| {r['n_segments']} | {r['terrain']} | {r['row']} | {r['batch']} | {r['steps_per_s']:,.0f} | "
-                     f"{r['steps_per_s'] * dt:,.0f} | {r['diverged']} | {comp} |")
-    lines += ["", "| N | terrain | best batch | engine env-steps/s | / bare mjx.step | / CPU rollout | / CPU reference FSM |",
-              "| --- | --- | --- | --- | --- | --- | --- |"]
+        lines.append(
+            f"| {r['n_segments']} | {r['terrain']} | {r['row']} | {r['batch']} | {r['steps_per_s']:,.0f} | "
+            f"{r['steps_per_s'] * dt:,.0f} | {r['diverged']} | {comp} |"
+        )
+    lines += [
+        "",
+        "| N | terrain | best batch | engine env-steps/s | / bare mjx.step | / CPU rollout | / CPU reference FSM |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
+    ]
     for q in record.get("ratios", []):
+
         def f(x):
             return "-" if x is None else f"{x:.2f}"
-        lines.append(f"| {q['n_segments']} | {q['terrain']} | {q['best_batch']} | {q['engine_steps_per_s']:,.0f} | "
-                     f"{f(q['vs_bare_mjx'])} | {f(q['vs_cpu_rollout'])} | {f(q['vs_cpu_reference'])} |")
+
+        lines.append(
+            f"| {q['n_segments']} | {q['terrain']} | {q['best_batch']} | {q['engine_steps_per_s']:,.0f} | "
+            f"{f(q['vs_bare_mjx'])} | {f(q['vs_cpu_rollout'])} | {f(q['vs_cpu_reference'])} |"
+        )
     return "\n".join(lines)

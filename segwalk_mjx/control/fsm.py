@@ -98,7 +98,5 @@ def targets_of(state: FSMState, params: ControllerParams) -> Targets:
     stroke_half = (phase == SWING) | (phase == WAIT_FALL)
     yaw = jnp.where(stroke_half, s * params.psi_max, -s * params.psi_max)
     leg = state.leg_code
-    roll = jnp.where(
-        leg == STAND, state.stance_target, jnp.where(leg == FALL, params.phi_down, params.phi_up)
-    )
+    roll = jnp.where(leg == STAND, state.stance_target, jnp.where(leg == FALL, params.phi_down, params.phi_up))
     return Targets(yaw.astype(jnp.float32), roll.astype(jnp.float32))

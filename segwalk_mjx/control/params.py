@@ -116,9 +116,7 @@ def delay_steps(seconds, control_dt: float):
 
 def stack(params_list: list[ControllerParams]) -> ControllerParams:
     """Stack per-trial settings into one ControllerParams with a leading trial axis."""
-    return ControllerParams(
-        *[np.asarray([getattr(p, k) for p in params_list], dtype=np.float32) for k in PARAM_NAMES]
-    )
+    return ControllerParams(*[np.asarray([getattr(p, k) for p in params_list], dtype=np.float32) for k in PARAM_NAMES])
 
 
 def as_arrays(params: ControllerParams, batch: int | None = None) -> ControllerParams:

@@ -361,7 +361,10 @@ class ModelIndex:
             yaw_act=np.array([aid(f"seg{i}_yaw_servo") for i in range(n)], dtype=np.int32),
             roll_act=np.array([[aid(f"seg{i}_{s}_roll_servo") for s in LEG_SIDES] for i in range(n)], dtype=np.int32),
             foot_geom=np.array(
-                [[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"seg{i}_{s}_foot") for s in LEG_SIDES] for i in range(n)]
+                [
+                    [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"seg{i}_{s}_foot") for s in LEG_SIDES]
+                    for i in range(n)
+                ]
             ),
             touch_adr=np.array(touch, dtype=np.int32),
             root_body=root,

@@ -151,8 +151,7 @@ def derive_flex_stiffness(servo_kp: float = DEFAULT_KP) -> float:
     lo, hi = 0.05, 1.0e4
     if sag(hi) >= target:
         raise ValueError(
-            f"servo_kp={servo_kp} N m/rad is too soft: the servo alone sinks more than the "
-            "design sag; use a larger kp"
+            f"servo_kp={servo_kp} N m/rad is too soft: the servo alone sinks more than the design sag; use a larger kp"
         )
     for _ in range(100):
         mid = math.sqrt(lo * hi)

@@ -25,8 +25,16 @@ def ensure_gl_backend():
 ensure_gl_backend()  # mujoco reads MUJOCO_GL when it is first imported
 
 
-def simulate_for_video(n_segments: int, terrain_name: str, seed: int, trial_id: int, seconds: float, params=None,
-                       physics=None, obs_every: int = 20):
+def simulate_for_video(
+    n_segments: int,
+    terrain_name: str,
+    seed: int,
+    trial_id: int,
+    seconds: float,
+    params=None,
+    physics=None,
+    obs_every: int = 20,
+):
     """Run one trial with qpos recorded. Returns (simulator, obs dict of that trial, heights)."""
     import numpy as np
 
@@ -81,8 +89,20 @@ def write_video(frames, path, fps: float):
     return path
 
 
-def render_trial(n_segments, terrain_name, seed, trial_id, seconds, out, params=None, physics=None,
-                 width=480, height=360, fps=25.0, frame_every=1):
+def render_trial(
+    n_segments,
+    terrain_name,
+    seed,
+    trial_id,
+    seconds,
+    out,
+    params=None,
+    physics=None,
+    width=480,
+    height=360,
+    fps=25.0,
+    frame_every=1,
+):
     """Simulate and render one trial; returns the written path."""
     sim, obs, heights = simulate_for_video(n_segments, terrain_name, seed, trial_id, seconds, params, physics)
     frames = render_frames(sim, obs["qpos"][::frame_every], heights, width, height)

@@ -46,7 +46,8 @@ class CpuReferenceRunner:
         ctrl = controller_from_codes(*fsm_codes, params=p, control_dt=cfg.control_dt)
         n = cfg.robot.n_segments
         profiles = [
-            [ReferenceProfile(d.qpos[idx.yaw_qpos[i]])] + [ReferenceProfile(d.qpos[idx.roll_qpos[i, j]]) for j in range(2)]
+            [ReferenceProfile(d.qpos[idx.yaw_qpos[i]])]
+            + [ReferenceProfile(d.qpos[idx.roll_qpos[i, j]]) for j in range(2)]
             for i in range(n)
         ]
         n_samples = n_samples or cfg.n_samples
@@ -57,7 +58,9 @@ class CpuReferenceRunner:
                 contact = d.sensordata[idx.touch_adr] > p.contact_threshold
                 yaw_t, roll_t = ctrl.step(d.qpos[idx.yaw_qpos], d.qpos[idx.roll_qpos], contact)
                 for i in range(n):
-                    d.ctrl[idx.yaw_act[i]] = profiles[i][0].step(yaw_t[i], p.motor_max_speed, p.motor_max_accel, cfg.control_dt)
+                    d.ctrl[idx.yaw_act[i]] = profiles[i][0].step(
+                        yaw_t[i], p.motor_max_speed, p.motor_max_accel, cfg.control_dt
+                    )
                     for j in range(2):
                         d.ctrl[idx.roll_act[i, j]] = profiles[i][1 + j].step(
                             roll_t[i][j], p.motor_max_speed, p.motor_max_accel, cfg.control_dt

@@ -52,7 +52,8 @@ class SimConfig:
     def __post_init__(self):
         if self.control_decimation < 1 or self.obs_every % self.control_decimation:
             raise ValueError(
-                f"obs_every={self.obs_every} must be a positive multiple of control_decimation={self.control_decimation}"
+                f"obs_every={self.obs_every} must be a positive multiple of "
+                f"control_decimation={self.control_decimation}"
             )
         if not 0 < self.duration <= 3600:
             raise ValueError(f"duration={self.duration} s outside (0, 3600]")
@@ -163,7 +164,9 @@ class Simulator:
     def _init_batch(self, trial_keys, params, codes):
         heights = self.terrain(trial_keys, codes)
         mb = self._batched_model(heights, codes)
-        return jax.vmap(self._init_one, in_axes=(self._batched_axes, 0, 0, 0, 0))(mb, trial_keys, params, heights, codes)
+        return jax.vmap(self._init_one, in_axes=(self._batched_axes, 0, 0, 0, 0))(
+            mb, trial_keys, params, heights, codes
+        )
 
     # ---- internals -----------------------------------------------------------------------------
     def _delays(self, params):
@@ -226,7 +229,9 @@ class Simulator:
         d = d.replace(ctrl=profile.position.reshape(-1))
         for _ in range(cfg.control_decimation):
             d = mjx.step(m, d)
-        bad = ~(jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel)) & jnp.all(jnp.abs(d.qvel) < cfg.max_speed))
+        bad = ~(
+            jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel)) & jnp.all(jnp.abs(d.qvel) < cfg.max_speed)
+        )
         new = TrialState(d, ctrl, profile, st.diverged, st.diverged_step)
         frozen = st.diverged | bad
         kept = jax.tree_util.tree_map(lambda old, nw: jnp.where(frozen, old, nw), st, new)
