@@ -1,4 +1,4 @@
-"""Controller parameters (paper Table I plus motor and reconstruction knobs) and their ranges.
+"""Per-trial parameters (paper Table I, motor and reconstruction knobs, rough-terrain height) and ranges.
 
 ``ControllerParams`` is a pytree of arrays: every field may be a scalar (one setting) or carry a
 leading trial axis (a sweep), and changing values never recompiles. ``validate`` enforces the
@@ -31,6 +31,8 @@ class ControllerParams(NamedTuple):
     contact_threshold: object = 0.5  # N, foot touch force that counts as contact (reconstruction)
     fall_reach_tol: object = 0.05  # rad, FALL also ends when roll <= phi_down + this (reconstruction)
     head_sync_delay: object = 0.2  # s, the head (no one in front) leaves SYNC after this (reconstruction)
+    # Per-trial terrain knob carried here so that sweeps treat it like any parameter.
+    rough_z_scale: object = 0.3  # m, peak-to-peak height of rough terrain (paper z-scale)
 
 
 PARAM_NAMES = ControllerParams._fields
@@ -50,6 +52,7 @@ _RANGES = {
     "contact_threshold": (0.0, True, 100.0, False),
     "fall_reach_tol": (0.0, False, 0.5, False),
     "head_sync_delay": (0.0, False, 10.0, False),
+    "rough_z_scale": (0.0, False, 0.5, False),
 }
 # Notes on the printed Table I ranges: psi_max is printed [-0.6, 0.6]; a non-positive amplitude
 # leaves psi_thres no room, so we require (0, 0.6]. delta_phi is printed [0, phi_down), which
@@ -69,6 +72,7 @@ RANGE_TEXT = {
     "contact_threshold": "(0, 100] N",
     "fall_reach_tol": "[0, 0.5] rad",
     "head_sync_delay": "[0, 10] s",
+    "rough_z_scale": "[0, 0.5] m",
 }
 
 

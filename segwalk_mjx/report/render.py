@@ -47,8 +47,9 @@ def simulate_for_video(
     sim = Simulator(SimConfig(robot=robot, duration=seconds, obs_every=obs_every, record_qpos=True))
     keys = trial_keys(seed, np.array([trial_id]))
     codes = np.array([TERRAIN_CODES[terrain_name]])
-    out = sim.rollout(keys, params or ControllerParams(), codes)
-    heights = np.asarray(sim.terrain(keys, codes))[0]
+    params = params or ControllerParams()
+    out = sim.rollout(keys, params, codes)
+    heights = np.asarray(sim.terrain(keys, codes, params.rough_z_scale))[0]
     obs = {k: (v[0] if k != "time" else v) for k, v in out.items()}
     return sim, obs, heights
 

@@ -95,10 +95,11 @@ def stairs(key: jax.Array, grid: TerrainGrid = DEFAULT_GRID) -> jax.Array:
     return (steps * STAIR_RISER).astype(jnp.float32)
 
 
-def terrain_heights(key: jax.Array, code, grid: TerrainGrid = DEFAULT_GRID) -> jax.Array:
+def terrain_heights(key: jax.Array, code, grid: TerrainGrid = DEFAULT_GRID, rough_z_scale=ROUGH_Z_SCALE) -> jax.Array:
     """Heights (m), shape (nrow, ncol), of terrain ``code`` (traced int is fine: all kinds are
-    generated and one is selected, so a batch may mix kinds in one compiled call)."""
-    kinds = [flat(key, grid), flat(key, grid), rough(key, grid), hill(key, grid), stairs(key, grid)]
+    generated and one is selected, so a batch may mix kinds in one compiled call).
+    ``rough_z_scale`` (m, may be traced) sets the rough terrain's peak-to-peak height."""
+    kinds = [flat(key, grid), flat(key, grid), rough(key, grid, rough_z_scale), hill(key, grid), stairs(key, grid)]
     return jnp.select([code == c for c in range(len(kinds))], kinds, kinds[0])
 
 
@@ -108,7 +109,11 @@ def to_hfield_data(heights: jax.Array, grid: TerrainGrid = DEFAULT_GRID) -> jax.
 
 
 def height_at(heights: jax.Array, x, y, grid: TerrainGrid = DEFAULT_GRID):
-    """Bilinear height (m) of the grid ``heights`` (nrow, ncol) at world points x, y (m)."""
+    """Bilinear height (m) of the grid ``heights`` (nrow, ncol) at world points x, y (m).
+
+    Points off the grid take the height of its edge; non-finite points give an arbitrary height.
+    """
+    heights = jnp.asarray(heights)
     fx = jnp.clip((x - grid.x_min) / grid.cell, 0.0, grid.ncol - 1.000001)
     fy = jnp.clip((y + grid.y_half) / grid.cell, 0.0, grid.nrow - 1.000001)
     c0 = jnp.floor(fx).astype(jnp.int32)
