@@ -119,7 +119,7 @@ class Simulator:
         self._rollout = jax.jit(self._rollout_impl)
 
     # ---- public ---------------------------------------------------------------------------
-    def rollout(self, trial_keys, params: ControllerParams, terrain_codes, nan_mask=None) -> dict:
+    def rollout(self, trial_keys, params: ControllerParams, terrain_codes, nan_mask=None, devices=None) -> dict:
         """Run a batch of trials.
 
         Args:
@@ -128,6 +128,9 @@ class Simulator:
             terrain_codes: (B,) int32 terrain codes (``terrain.TERRAIN_CODES``).
             nan_mask: optional (B,) bool; those trials start with NaN velocities (for testing
                 divergence handling).
+            devices: optional list of JAX devices; the trial axis is sharded across them
+                (B must be a multiple of their number). Every trial computes exactly what it
+                computes alone, so results equal the single-device run.
         Returns:
             dict of numpy arrays: every Observation field with leading axes (B, T), plus
             ``time`` (T,) s, ``diverged`` (B,) bool, ``diverged_step`` (B,) int32.
@@ -136,7 +139,10 @@ class Simulator:
         if nan_mask is None:
             nan_mask = np.zeros(b, bool)
         params = ControllerParams(*[jnp.asarray(np.broadcast_to(v, (b,)), jnp.float32) for v in params])
-        obs, final = self._rollout(trial_keys, params, jnp.asarray(terrain_codes, jnp.int32), jnp.asarray(nan_mask))
+        args = (trial_keys, params, jnp.asarray(terrain_codes, jnp.int32), jnp.asarray(nan_mask))
+        if devices is not None and len(devices) > 1:
+            args = shard_trials(args, devices)
+        obs, final = self._rollout(*args)
         out = {k: np.asarray(v) for k, v in obs._asdict().items() if v is not None}
         out["time"] = (np.arange(self.cfg.n_samples) + 1) * self.cfg.sample_dt
         out["diverged"] = np.asarray(final.diverged)
@@ -288,6 +294,18 @@ class Simulator:
         st, obs = jax.lax.scan(sample, st, jnp.arange(cfg.n_samples))
         obs = jax.tree_util.tree_map(lambda x: jnp.swapaxes(x, 0, 1), obs)
         return obs, st
+
+
+def shard_trials(tree, devices):
+    """Place every array of ``tree`` with its leading (trial) axis split across ``devices``."""
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+    mesh = Mesh(np.asarray(devices), ("trials",))
+    sharding = NamedSharding(mesh, PartitionSpec("trials"))
+    leaves = jax.tree_util.tree_leaves(tree)
+    if leaves and leaves[0].shape[0] % len(devices):
+        raise ValueError(f"batch of {leaves[0].shape[0]} trials does not split over {len(devices)} devices")
+    return jax.tree_util.tree_map(lambda x: jax.device_put(x, sharding), tree)
 
 
 def trial_keys(root_seed: int, trial_ids) -> jax.Array:
