@@ -61,9 +61,10 @@ def test_stairs_are_ten_up_ten_down_of_0_2_by_0_04():
 
 
 def test_rough_statistics_and_correlation_length():
-    fields = [np.asarray(terrain.rough(jax.random.key(s))) for s in range(4)]
+    z = terrain.PAPER_LITERAL_ROUGH_Z_SCALE
+    fields = [np.asarray(terrain.rough(jax.random.key(s), z_scale=z)) for s in range(4)]
     for f in fields:
-        assert f.min() == pytest.approx(0.0, abs=1e-6) and f.max() == pytest.approx(0.3, abs=1e-5)
+        assert f.min() == pytest.approx(0.0, abs=1e-6) and f.max() == pytest.approx(z, abs=1e-5)
     # Squared-exponential covariance: autocorrelation at lag l is exp(-1/2) = 0.61.
     lag = int(round(terrain.ROUGH_CORR_LENGTH / GRID.cell))
     acs = []
@@ -73,6 +74,9 @@ def test_rough_statistics_and_correlation_length():
     assert np.mean(acs) == pytest.approx(math.exp(-0.5), abs=0.06)
     # heights have a spread of a few centimetres (peak-to-peak 0.3 m over ~700 correlation cells)
     assert 0.02 < np.mean([f.std() for f in fields]) < 0.08
+    # the default scale is a third of it
+    default = np.asarray(terrain.rough(jax.random.key(0)))
+    assert default.max() == pytest.approx(terrain.ROUGH_Z_SCALE, abs=1e-5)
 
 
 def test_height_lookup_matches_grid():

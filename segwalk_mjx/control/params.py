@@ -32,7 +32,7 @@ class ControllerParams(NamedTuple):
     fall_reach_tol: object = 0.05  # rad, FALL also ends when roll <= phi_down + this (reconstruction)
     head_sync_delay: object = 0.2  # s, the head (no one in front) leaves SYNC after this (reconstruction)
     # Per-trial terrain knob carried here so that sweeps treat it like any parameter.
-    rough_z_scale: object = 0.3  # m, peak-to-peak height of rough terrain (paper z-scale)
+    rough_z_scale: object = 0.1  # m, peak-to-peak height of rough terrain (terrain.generators docstring)
 
 
 PARAM_NAMES = ControllerParams._fields

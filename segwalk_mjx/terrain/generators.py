@@ -9,8 +9,12 @@ Terrains (paper, "Experimental Setup"):
 - FLAT: all zeros.
 - ROUGH: a Gaussian-process sample with squared-exponential covariance of correlation length
   ``corr_length`` (default one segment spacing, 0.2 m), rescaled so that its lowest point is 0 and
-  its highest is ``z_scale`` (default 0.3 m). z-scale is read as MuJoCo's hfield elevation size:
-  the paper's GP sample normalised to [0, 1] times z_scale, i.e. peak-to-peak height in metres.
+  its highest is ``z_scale`` (m, peak-to-peak). The paper's "z-scale = 0.3" read as MuJoCo's
+  hfield elevation size (a [0, 1] GP sample times 0.3 m) gives 0.3 m peak-to-peak, height
+  std about 5 cm with slopes about 14 degrees, which is 2.2 times the robot's standing height:
+  on it our robot turns over in most trials (CPU MuJoCo, reference controller, 6 trials: 5
+  fell). The default is therefore 0.1 m (std about 1.7 cm); ``rough_z_scale`` is a per-trial
+  parameter and ``sweeps/roughness.toml`` sweeps it up to the literal 0.3 m.
 - HILL: z = h (1 - ((x - xc) / w)^2) on |x - xc| < w, so the slope runs linearly from
   +atan(max_slope) to -atan(max_slope) (13.3 degrees), with h = w tan(13.3 deg) / 2.
 - STAIRS: 10 steps up, a landing of one tread, 10 steps down; tread 0.2 m, riser 0.04 m.
@@ -31,7 +35,8 @@ FLOATING, FLAT, ROUGH, HILL, STAIRS = 0, 1, 2, 3, 4
 TERRAIN_NAMES = ("floating", "flat", "rough", "hill", "stairs")
 TERRAIN_CODES = {name: code for code, name in enumerate(TERRAIN_NAMES)}
 
-ROUGH_Z_SCALE = 0.3  # m, peak-to-peak height of rough terrain (paper z-scale)
+ROUGH_Z_SCALE = 0.1  # m, peak-to-peak height of rough terrain (see module docstring)
+PAPER_LITERAL_ROUGH_Z_SCALE = 0.3  # m, the paper's z-scale read literally
 ROUGH_CORR_LENGTH = SEGMENT_SPACING  # m, GP correlation length ("frequency ~ segment length")
 HILL_MAX_SLOPE_DEG = 13.3  # degrees (paper)
 HILL_HALF_WIDTH = 2.0  # m
