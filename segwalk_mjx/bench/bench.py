@@ -171,6 +171,13 @@ def bench_cpu_rollout(robot: RobotConfig, terrain: str, s: BenchSettings) -> dic
     )
 
 
+def _cpu_only_jax():
+    """Pool initializer: the workers' JAX (terrain generation) must not touch the GPU."""
+    import jax
+
+    jax.config.update("jax_platforms", "cpu")
+
+
 def _reference_worker(args):
     robot, terrain, seconds, seed = args
     import mujoco
@@ -213,7 +220,7 @@ def bench_cpu_reference(robot: RobotConfig, terrain: str, s: BenchSettings) -> d
     nproc = os.cpu_count() or 1
     jobs = [(robot, terrain, s.cpu_seconds, i) for i in range(nproc * s.cpu_trials_per_core)]
     ctx = mp.get_context("spawn")
-    with ctx.Pool(nproc) as pool:
+    with ctx.Pool(nproc, initializer=_cpu_only_jax) as pool:
         pool.map(_reference_worker, jobs[:nproc])  # warm-up: imports and model build
         t0 = time.perf_counter()
         res = pool.map(_reference_worker, jobs)
@@ -234,6 +241,12 @@ def run_bench(s: BenchSettings, out_path: str | None = None, log=print) -> dict:
     import mujoco
 
     rows = []
+
+    def save(partial=True):
+        if out_path:
+            with open(out_path, "w") as f:
+                json.dump(dict(partial=partial, rows=rows, settings=dataclasses.asdict(s)), f, indent=1, default=float)
+
     for n in s.segments:
         robot = RobotConfig(n, physics=PhysicsConfig(iterations=s.iterations, ls_iterations=s.ls_iterations))
         for terrain in s.terrains:
@@ -243,11 +256,13 @@ def run_bench(s: BenchSettings, out_path: str | None = None, log=print) -> dict:
                     r = {**case, **fn(robot, terrain, b, s)}
                     rows.append(r)
                     log(_fmt(r))
+                    save()
             if not s.skip_cpu:
                 for fn in (bench_cpu_rollout, bench_cpu_reference):
                     r = {**case, **fn(robot, terrain, s)}
                     rows.append(r)
                     log(_fmt(r))
+                    save()
     dev = jax.devices()[0]
     record = dict(
         date=time.strftime("%Y-%m-%d %H:%M:%S"),
