@@ -1,0 +1,30 @@
+"""Sweeps: TOML sweep files (``config``), results directories (``store``) and the engine.
+
+Typical use::
+
+    from segwalk_mjx.sweep import load_sweep, run_sweep
+    sweep = load_sweep("sweeps/quick.toml")
+    run_sweep(sweep, "results/quick")
+
+or the console entry point ``segwalk run sweeps/quick.toml --out results/quick``.
+"""
+
+from segwalk_mjx.sweep.config import Case, Chunk, Sweep, SweepError, UserError, load_sweep, sweep_from_dict
+from segwalk_mjx.sweep.engine import Runtime, configure_runtime, resume_sweep, run_sweep, status
+from segwalk_mjx.sweep.store import ResultsDir
+
+__all__ = [
+    "Case",
+    "Chunk",
+    "ResultsDir",
+    "Runtime",
+    "Sweep",
+    "SweepError",
+    "UserError",
+    "configure_runtime",
+    "load_sweep",
+    "resume_sweep",
+    "run_sweep",
+    "status",
+    "sweep_from_dict",
+]

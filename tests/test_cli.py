@@ -1,0 +1,237 @@
+"""The ``segwalk`` command line: validate, model, status and every user error (exit code 2).
+
+All in-process and without simulation: errors are raised before JAX is configured, and results
+directories are set up with ``start_results_dir`` (what ``run`` writes before its first chunk).
+"""
+
+import json
+import time
+from pathlib import Path
+
+import pytest
+
+from segwalk_mjx import cli
+from segwalk_mjx.sweep.config import load_sweep
+from segwalk_mjx.sweep.engine import start_results_dir
+from segwalk_mjx.sweep.store import ResultsDir
+
+SWEEPS = Path(__file__).resolve().parents[1] / "sweeps"
+
+GOOD = """
+[sweep]
+name = "cli"
+trials = 3
+chunk_size = 2
+duration_s = 4.0
+[terrain]
+kinds = ["flat", "rough"]
+"""
+
+
+def segwalk(capsys, *args):
+    code = cli.main([str(a) for a in args])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+@pytest.fixture
+def good(tmp_path):
+    path = tmp_path / "good.toml"
+    path.write_text(GOOD)
+    return path
+
+
+def started_dir(path: Path, sweep_file: Path) -> ResultsDir:
+    """A results directory as `segwalk run` leaves it after a kill before its first chunk."""
+    sweep = load_sweep(sweep_file)
+    store = ResultsDir(path)
+    store.create()
+    start_results_dir(sweep, store, sweep_text=sweep_file.read_text(), sweep_file=str(sweep_file))
+    return store
+
+
+@pytest.mark.parametrize("name", ["quick", "paper", "table1"])
+def test_validate_shipped(capsys, name):
+    code, out, err = segwalk(capsys, "validate", SWEEPS / f"{name}.toml")
+    assert code == 0, err
+    assert f"sweep '{name}'" in out and "total trials" in out and "chunks" in out
+
+
+def test_validate_overrides(capsys, good):
+    code, out, _ = segwalk(capsys, "validate", good, "--trials", 10, "--chunk-size", 3)
+    assert code == 0
+    assert "trials per case 10" in out and "of 3 trials" in out
+
+
+@pytest.mark.parametrize(
+    "body,field",
+    [
+        ("[sweep]\ntrails = 3\n", "unknown key sweep.trails"),
+        ("[sweeps]\ntrials = 3\n", "unknown section [sweeps]"),
+        ("[params]\npsi_maxx = 0.3\n", "unknown key params.psi_maxx"),
+        ('[sweep]\ntrials = "3"\n', "sweep.trials"),
+        ("[robot]\nsegments = 2.5\n", "robot.segments"),
+        ("[params]\npsi_thres = 0.7\n", "params.psi_thres"),
+        ("[params]\npsi_max = 0.9\n", "params.psi_max"),
+        ('[terrain]\nkinds = ["ice"]\n', "terrain.kinds"),
+        ("[sweep]\nduration_s = 7200\n", "sweep.duration_s"),
+        ("[physics]\niterations = 0\n", "physics.iterations"),
+    ],
+)
+def test_bad_sweep_names_field_exit_2(capsys, tmp_path, body, field):
+    path = tmp_path / "bad.toml"
+    path.write_text(body)
+    for cmd in (["validate", path], ["run", path, "--out", tmp_path / "out"]):
+        code, out, err = segwalk(capsys, *cmd)
+        assert code == 2
+        assert field in err, err
+        assert "Traceback" not in err
+    assert not (tmp_path / "out").exists()  # nothing created for a bad sweep
+
+
+def test_every_error_listed(capsys, tmp_path):
+    path = tmp_path / "bad.toml"
+    path.write_text('[sweep]\ntrials = 0\nchunk_size = -1\n[terrain]\nkinds = ["lava"]\n[params]\npsi_max = 2.0\n')
+    code, _, err = segwalk(capsys, "validate", path)
+    assert code == 2
+    assert "4 errors" in err
+    for field in ("sweep.trials", "sweep.chunk_size", "terrain.kinds", "params.psi_max"):
+        assert f"  {field}" in err
+
+
+def test_bad_override_exit_2(capsys, good):
+    code, _, err = segwalk(capsys, "validate", good, "--trials", 0)
+    assert code == 2 and "--trials" in err
+
+
+def test_debug_shows_traceback(capsys, tmp_path):
+    path = tmp_path / "bad.toml"
+    path.write_text("[sweep]\ntrials = 0\n")
+    code, _, err = segwalk(capsys, "--debug", "validate", path)
+    assert code == 2 and "Traceback" in err
+    code, _, err = segwalk(capsys, "validate", path, "--debug")
+    assert code == 2 and "Traceback" in err
+
+
+def test_run_unwritable_out(capsys, tmp_path, good):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    for out in (blocker, blocker / "sub"):
+        code, _, err = segwalk(capsys, "run", good, "--out", out)
+        assert code == 2
+        assert "cannot write results directory" in err and "--out" in err, err
+        assert "Traceback" not in err
+
+
+def test_run_out_holding_another_sweep(capsys, tmp_path, good):
+    other = tmp_path / "other.toml"
+    other.write_text(GOOD.replace("trials = 3", "trials = 5"))
+    started_dir(tmp_path / "res", other)
+    code, _, err = segwalk(capsys, "run", good, "--out", tmp_path / "res")
+    assert code == 2
+    assert "--out" in err and "another sweep" in err and "segwalk resume" in err, err
+
+
+def test_run_out_holding_same_unfinished_sweep(capsys, tmp_path, good):
+    started_dir(tmp_path / "res", good)
+    code, _, err = segwalk(capsys, "run", good, "--out", tmp_path / "res")
+    assert code == 2
+    assert "unfinished run of this sweep" in err and f"segwalk resume {tmp_path / 'res'}" in err, err
+
+
+def test_run_out_not_empty(capsys, tmp_path, good):
+    (tmp_path / "res").mkdir()
+    (tmp_path / "res" / "notes.txt").write_text("mine")
+    code, _, err = segwalk(capsys, "run", good, "--out", tmp_path / "res")
+    assert code == 2 and "not empty" in err and "--out" in err
+
+
+def test_resume_after_sweep_changed(capsys, tmp_path, good):
+    started_dir(tmp_path / "res", good)
+    good.write_text(GOOD.replace("trials = 3", "trials = 4"))
+    code, _, err = segwalk(capsys, "resume", tmp_path / "res")
+    assert code == 2
+    assert "changed since the run started" in err and "sweep.trials 3 -> 4" in err, err
+    # An explicitly given sweep file is checked too.
+    other = tmp_path / "other.toml"
+    other.write_text(GOOD.replace('kinds = ["flat", "rough"]', 'kinds = ["rough"]'))
+    good.write_text(GOOD)
+    code, _, err = segwalk(capsys, "resume", tmp_path / "res", "--sweep", other)
+    assert code == 2 and "terrain.kinds" in err, err
+
+
+def test_resume_after_stored_sweep_edited(capsys, tmp_path, good):
+    store = started_dir(tmp_path / "res", good)
+    manifest = json.loads(store.manifest_path.read_text())
+    manifest["sweep"]["sweep"]["trials"] = 9
+    store.manifest_path.write_text(json.dumps(manifest))
+    code, _, err = segwalk(capsys, "resume", tmp_path / "res")
+    assert code == 2 and "modified" in err and "manifest.json" in err
+
+
+def test_resume_not_a_results_dir(capsys, tmp_path):
+    code, _, err = segwalk(capsys, "resume", tmp_path)
+    assert code == 2 and "manifest.json" in err
+    code, _, err = segwalk(capsys, "resume", tmp_path / "missing")
+    assert code == 2 and "not a directory" in err
+
+
+def test_status_reports_progress_and_eta(capsys, tmp_path, good):
+    store = started_dir(tmp_path / "res", good)
+    sweep = load_sweep(good)
+    t = time.time()
+    for i, chunk in enumerate(sweep.chunks()[:1]):
+        store.chunk_path(chunk.chunk_id).write_bytes(b"")
+        store.append_ledger(
+            {
+                "chunk": chunk.chunk_id,
+                "trials": len(chunk.trial_ids),
+                "diverged": 1,
+                "fell": 0,
+                "t": t + i,
+                "wall_s": 2.0,
+                "session": 0,
+            }
+        )
+    code, out, err = segwalk(capsys, "status", tmp_path / "res")
+    assert code == 0, err
+    total = len(sweep.chunks())
+    assert total == 3
+    assert "chunks 1/3" in out and "trials 2/6" in out
+    assert "diverged 1" in out and "ETA" in out
+    assert "interrupted" in out  # no process holds the lock
+    code, out, _ = segwalk(capsys, "status", tmp_path / "res", "--json")
+    assert code == 0 and json.loads(out)["chunks_done"] == 1
+    code, _, err = segwalk(capsys, "status", tmp_path / "nothing")
+    assert code == 2
+
+
+def test_model_writes_loadable_xml(capsys, tmp_path):
+    import mujoco
+
+    out = tmp_path / "robot.xml"
+    code, stdout, err = segwalk(capsys, "model", "--segments", 4, "--out", out)
+    assert code == 0, err
+    model = mujoco.MjModel.from_xml_path(str(out))
+    assert model.nu == 12
+    code, _, err = segwalk(capsys, "model", "--segments", 1, "--out", out)
+    assert code == 2 and "--segments" in err
+    code, _, err = segwalk(capsys, "model", "--segments", 3, "--out", tmp_path / "missing" / "x.xml")
+    assert code == 2 and "--out" in err
+
+
+def test_usage_errors_exit_2(capsys):
+    assert segwalk(capsys)[0] == 2
+    assert segwalk(capsys, "run", "x.toml")[0] == 2  # --out missing
+    assert segwalk(capsys, "frobnicate")[0] == 2
+
+
+def test_registration_table():
+    names = [c.name for c in cli.COMMANDS]
+    assert names[:5] == ["validate", "run", "resume", "status", "model"]
+    extra = cli.Command("hello", "say hello", lambda p: None, lambda a: 0)
+    cli.register(extra)
+    try:
+        assert cli.main(["hello"]) == 0
+    finally:
+        cli.COMMANDS.remove(extra)

@@ -1,0 +1,241 @@
+"""Sweep files: schema, validation messages, enumeration, random draws and chunk layout (no simulation)."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from segwalk_mjx.control.params import PARAM_NAMES, ControllerParams
+from segwalk_mjx.sweep.config import SweepError, UserError, load_sweep, sweep_from_dict
+
+SWEEPS = Path(__file__).resolve().parents[1] / "sweeps"
+
+
+def make(data=None, **kw):
+    base = {"sweep": {"name": "t", "trials": 3, "chunk_size": 4, "duration_s": 4.0}, "terrain": {"kinds": ["flat"]}}
+    for section, values in (data or {}).items():
+        base.setdefault(section, {}).update(values)
+    return sweep_from_dict(base, **kw)
+
+
+def errors_of(data=None, **kw) -> list[str]:
+    with pytest.raises(SweepError) as info:
+        make(data, **kw)
+    return info.value.messages
+
+
+@pytest.mark.parametrize("name", ["quick", "paper", "table1"])
+def test_shipped_sweeps_validate(name):
+    sweep = load_sweep(SWEEPS / f"{name}.toml")
+    assert sweep.name == name
+    assert sweep.n_trials == len(sweep.cases) * sweep.trials
+    ids = np.concatenate([c.trial_ids for c in sweep.chunks()])
+    assert np.array_equal(np.sort(ids), np.arange(sweep.n_trials))
+    if name == "table1":
+        assert sweep.n_trials <= 110_000
+    if name == "paper":
+        assert sweep.segments == [3, 8] and len(sweep.terrains) == 5 and sweep.trials == 1000
+    if name == "quick":
+        assert sweep.segments == [3] and sweep.terrains == ["flat", "rough"] and sweep.trials == 8
+
+
+def test_defaults_and_param_forms():
+    sweep = make(
+        {
+            "params": {
+                "psi_max": 0.5,
+                "psi_thres": [0.1, 0.2],
+                "delta_phi": {"range": [0.2, 0.8], "n": 3},
+                "t_rise": {"uniform": [0.05, 0.2]},
+            }
+        }
+    )
+    assert [c.grid for c in sweep.cases[:3]] == [
+        {"psi_thres": 0.1, "delta_phi": 0.2},
+        {"psi_thres": 0.1, "delta_phi": 0.5},
+        {"psi_thres": 0.1, "delta_phi": 0.8},
+    ]
+    assert len(sweep.cases) == 6 and sweep.n_trials == 18
+    values = sweep.trial_params(np.arange(sweep.n_trials))
+    assert set(values) == set(PARAM_NAMES)
+    assert np.all(values["psi_max"] == 0.5)
+    assert np.all(values["phi_up"] == ControllerParams().phi_up)  # unnamed fields keep defaults
+    assert np.all((values["t_rise"] >= 0.05) & (values["t_rise"] < 0.2))
+    assert len(np.unique(values["t_rise"])) == 18
+    # trial_id = case_id * trials + k
+    assert np.array_equal(sweep.case_of(np.arange(18)), np.repeat(np.arange(6), 3))
+
+
+def test_random_draws_depend_only_on_seed_and_trial_id():
+    a = make({"params": {"t_fall": {"uniform": [0.0, 0.3]}}, "sweep": {"seed": 5, "trials": 10}})
+    b = make({"params": {"t_fall": {"uniform": [0.0, 0.3]}}, "sweep": {"seed": 5, "trials": 10, "chunk_size": 3}})
+    ids = np.array([7, 2, 9])
+    assert np.array_equal(a.trial_params(ids)["t_fall"], b.trial_params(ids)["t_fall"])
+    assert np.array_equal(a.trial_params(ids)["t_fall"], a.trial_params(np.arange(10))["t_fall"][ids])
+    expected = np.random.default_rng([5, 7]).uniform(0.0, 0.3)
+    assert a.trial_params([7])["t_fall"][0] == expected
+    c = make({"params": {"t_fall": {"uniform": [0.0, 0.3]}}, "sweep": {"seed": 6, "trials": 10}})
+    assert not np.array_equal(a.trial_params(ids)["t_fall"], c.trial_params(ids)["t_fall"])
+
+
+def test_enumeration_order_and_hash():
+    s = make({"robot": {"segments": [3, 8]}, "terrain": {"kinds": ["flat", "rough"]}, "params": {"t_fall": [0.1, 0.2]}})
+    assert [(c.n_segments, c.terrain, c.grid["t_fall"]) for c in s.cases] == [
+        (3, "flat", 0.1),
+        (3, "flat", 0.2),
+        (3, "rough", 0.1),
+        (3, "rough", 0.2),
+        (8, "flat", 0.1),
+        (8, "flat", 0.2),
+        (8, "rough", 0.1),
+        (8, "rough", 0.2),
+    ]
+    again = sweep_from_dict(s.resolved)
+    assert again.hash == s.hash  # the resolved sweep round-trips (resume relies on it)
+    assert make(trials=5).hash != make().hash
+    assert make(chunk_size=7).hash != make().hash
+    assert make(trials=5).trials == 5
+
+
+@pytest.mark.parametrize("trials,m,cs", [(8, 5, 4), (8, 5, 7), (6, 8, 4), (10, 3, 3), (3, 8, 16), (20, 8, 8)])
+def test_chunk_layout(trials, m, cs):
+    s = make(
+        {
+            "sweep": {"trials": trials, "chunk_size": cs},
+            "terrain": {"kinds": ["flat", "rough"]},
+            "robot": {"segments": [3, 4]},
+            "metrics": {"calibration_trials": m},
+        }
+    )
+    chunks = s.chunks()
+    ids = np.concatenate([c.trial_ids for c in chunks])
+    assert np.array_equal(np.sort(ids), np.arange(s.n_trials))  # every trial exactly once
+    assert all(1 <= len(c.trial_ids) <= cs for c in chunks)
+    assert [c.chunk_id for c in chunks] == list(range(len(chunks)))
+    for c in chunks:
+        assert len(set(s.trial_table(c.trial_ids)["n_segments"])) == 1  # one compiled shape per chunk
+        assert len(c.padded(cs)) == cs
+    mm = min(m, trials)
+    position = {int(t): i for i, c in enumerate(chunks) for t in c.trial_ids}
+    for case in s.cases:
+        block = [position[int(t)] for t in s.calibration_ids(case)]
+        rest = [position[int(t)] for t in case.trial_ids[mm:]]
+        if mm <= cs:
+            assert len(set(block)) == 1  # a block that fits never straddles chunks
+        if rest:
+            assert min(rest) >= max(block)  # calibration is simulated no later than the rest
+
+
+def test_summary_mentions_counts():
+    text = make({"params": {"t_fall": [0.1, 0.2]}}).summary()
+    assert "cases 2" in text and "total trials 6" in text and "chunks" in text
+
+
+# ---- errors ---------------------------------------------------------------------------------------
+def test_unknown_section_and_key():
+    msgs = errors_of({"sweeep": {"x": 1}, "sweep": {"trails": 3}, "params": {"psi_maxx": 0.3}})
+    text = "\n".join(msgs)
+    assert "unknown section [sweeep]" in text
+    assert "unknown key sweep.trails" in text and "trials" in text
+    assert "unknown key params.psi_maxx" in text and "psi_max" in text
+    assert len(msgs) == 3
+
+
+def test_wrong_types_are_all_reported():
+    msgs = errors_of(
+        {
+            "sweep": {"trials": "many", "seed": 1.5, "duration_s": True},
+            "physics": {"iterations": 2.5, "solver": 3},
+            "terrain": {"kinds": "flat"},
+            "params": {"psi_max": "big"},
+        }
+    )
+    for field in (
+        "sweep.trials",
+        "sweep.seed",
+        "sweep.duration_s",
+        "physics.iterations",
+        "physics.solver",
+        "terrain.kinds",
+        "params.psi_max",
+    ):
+        assert any(m.startswith(field) for m in msgs), (field, msgs)
+    assert all("\n" not in m for m in msgs)
+
+
+@pytest.mark.parametrize(
+    "data,field,allowed",
+    [
+        ({"sweep": {"trials": 0}}, "sweep.trials", ">= 1"),
+        ({"sweep": {"chunk_size": 0}}, "sweep.chunk_size", ">= 1"),
+        ({"sweep": {"duration_s": 4000.0}}, "sweep.duration_s", "(0, 3600]"),
+        ({"sweep": {"duration_s": 0.0}}, "sweep.duration_s", "(0, 3600]"),
+        ({"sweep": {"seed": -1}}, "sweep.seed", "[0, "),
+        ({"robot": {"segments": [3, 40]}}, "robot.segments", "[2, 32]"),
+        ({"robot": {"segments": 1}}, "robot.segments", "[2, 32]"),
+        ({"terrain": {"kinds": ["flat", "lava"]}}, "terrain.kinds", "floating, flat, rough, hill, stairs"),
+        ({"physics": {"timestep": 0.1}}, "physics.timestep", "[1e-4, 0.01]"),
+        ({"physics": {"solver": "pgs"}}, "physics.solver", "newton"),
+        ({"physics": {"friction": -1.0}}, "physics.friction", "[0, 5]"),
+        ({"sim": {"obs_every": 5, "control_decimation": 2}}, "sim.obs_every", "multiple"),
+        ({"params": {"psi_max": 0.7}}, "params.psi_max", "(0, 0.6]"),
+        ({"params": {"delta_phi": {"range": [0.0, 1.5], "n": 3}}}, "params.delta_phi", "[0, 1.0]"),
+        ({"params": {"t_rise": {"uniform": [-1.0, 0.2]}}}, "params.t_rise", "[0, 10]"),
+        ({"params": {"psi_thres": 0.59, "psi_max": 0.5}}, "params.psi_thres", "(-psi_max, psi_max)"),
+        ({"params": {"phi_up_thres": -0.05}}, "params.phi_up_thres", "[-1.0, phi_up)"),
+        ({"params": {"t_fall": {"range": [0.3, 0.1], "n": 2}}}, "params.t_fall", "lo >= hi"),
+        ({"params": {"t_fall": {"values": [0.1]}}}, "params.t_fall", "uniform"),
+        ({"metrics": {"transient_s": 3.99}}, "metrics.transient_s", "at least 2 samples"),
+        ({"output": {"timeseries_trials": -1}}, "output.timeseries_trials", ">= 0"),
+    ],
+)
+def test_out_of_range_values_name_field_value_and_range(data, field, allowed):
+    msgs = errors_of(data)
+    hits = [m for m in msgs if m.startswith(field)]
+    assert hits, msgs
+    assert allowed in hits[0], hits[0]
+
+
+def test_all_errors_collected_at_once():
+    msgs = errors_of(
+        {
+            "sweep": {"trials": 0, "chunk_size": 0, "duration_s": -1.0},
+            "robot": {"segments": [1]},
+            "terrain": {"kinds": ["moon"]},
+            "physics": {"iterations": 0, "timestep": 1.0},
+        }
+    )
+    assert len(msgs) == 7, msgs
+
+
+def test_relative_constraint_reports_trial_and_case():
+    msgs = errors_of({"params": {"psi_max": [0.3, 0.6], "psi_thres": 0.5}})
+    assert len(msgs) == 1
+    assert msgs[0].startswith("params.psi_thres=0.5 (trial_id 0, case 0: segments=3, terrain=flat, psi_max=0.3)")
+    assert "drop_invalid_cases" in msgs[0]
+
+
+def test_drop_invalid_cases():
+    s = make({"sweep": {"drop_invalid_cases": True}, "params": {"psi_max": [0.3, 0.6], "psi_thres": [0.2, 0.5]}})
+    assert [c.grid for c in s.cases] == [
+        {"psi_max": 0.3, "psi_thres": 0.2},
+        {"psi_max": 0.6, "psi_thres": 0.2},
+        {"psi_max": 0.6, "psi_thres": 0.5},
+    ]
+    assert s.dropped_cases == 1
+
+
+def test_trials_override_is_validated():
+    msgs = errors_of(trials=0)
+    assert msgs[0].startswith("sweep.trials (--trials)=0") or msgs[0].startswith("sweep.trials=0"), msgs
+
+
+def test_bad_toml_and_missing_file(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[sweep\nname = 1\n")
+    with pytest.raises(SweepError) as info:
+        load_sweep(bad)
+    assert "invalid TOML" in info.value.messages[0]
+    with pytest.raises(UserError) as info:
+        load_sweep(tmp_path / "missing.toml")
+    assert "cannot read sweep file" in info.value.messages[0]

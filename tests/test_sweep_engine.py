@@ -1,0 +1,252 @@
+"""The sweep engine end to end, through the ``segwalk`` command in subprocesses.
+
+One tiny configuration for every run (3 segments, 6 s, 25 Hz observations) and two chunk sizes
+(4 and 7), so the rollout compiles twice per session; the subprocesses share one persistent
+compilation cache (``$SEGWALK_TEST_CACHE_DIR`` to keep it across sessions), so later runs load
+the compiled code in seconds.
+
+The sweep: 2 terrains x 2 psi_max values = 4 cases x 8 trials, random delta_phi per trial,
+Phasers fitted on the first 5 trials of each case (chunk size 4 < 5 streams the calibration
+blocks over two chunks; 7 closes chunks early so blocks never straddle). Forced divergence
+(hidden ``--nan-trials``): trial 9 (a calibration trial of case 1), 14 (an ordinary trial) and
+24-28 (the whole calibration block of case 3, so its Phaser cannot be fitted).
+"""
+
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pandas as pd
+import pytest
+
+SWEEP = """
+[sweep]
+name = "engine-test"
+seed = 7
+trials = 8
+chunk_size = 4
+duration_s = 6.0
+[robot]
+segments = 3
+[sim]
+obs_every = 20
+[terrain]
+kinds = ["flat", "rough"]
+[params]
+psi_max = [0.58, 0.6]
+delta_phi = {uniform = [0.4, 0.7]}
+[metrics]
+calibration_trials = 5
+[output]
+timeseries_trials = 2
+"""
+NAN_TRIALS = [9, 14, 24, 25, 26, 27, 28]
+N_TRIALS = 32
+
+
+@pytest.fixture(scope="module")
+def env(tmp_path_factory):
+    e = dict(os.environ)
+    e["JAX_PLATFORMS"] = "cpu"
+    e["SEGWALK_CACHE_DIR"] = os.environ.get("SEGWALK_TEST_CACHE_DIR") or str(tmp_path_factory.mktemp("jax_cache"))
+    e.pop("XLA_FLAGS", None)  # the CLI adds its deterministic-CPU flag itself
+    return e
+
+
+@pytest.fixture(scope="module")
+def workdir(tmp_path_factory):
+    d = tmp_path_factory.mktemp("engine")
+    (d / "sweep.toml").write_text(SWEEP)
+    return d
+
+
+def segwalk(env, *args, timeout=900):
+    cmd = [sys.executable, "-m", "segwalk_mjx.cli", *map(str, args)]
+    return subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=timeout)
+
+
+def run_cmd(workdir, out, chunk_size, sweep_file=None):
+    return [
+        "run",
+        sweep_file or workdir / "sweep.toml",
+        "--out",
+        out,
+        "--chunk-size",
+        chunk_size,
+        "--nan-trials",
+        ",".join(map(str, NAN_TRIALS)),
+        "--no-progress",
+    ]
+
+
+@pytest.fixture(scope="module")
+def run4(env, workdir):
+    out = workdir / "r4"
+    t = time.time()
+    res = segwalk(env, *run_cmd(workdir, out, 4))
+    assert res.returncode == 0, res.stderr
+    print(f"chunk size 4 run: {time.time() - t:.1f} s")
+    return out, res
+
+
+@pytest.fixture(scope="module")
+def run7(env, workdir):
+    out = workdir / "r7"
+    t = time.time()
+    # Also the accelerator code path: chunk k is summarised in a worker while k+1 simulates.
+    res = segwalk({**env, "SEGWALK_OVERLAP": "1"}, *run_cmd(workdir, out, 7))
+    assert res.returncode == 0, res.stderr
+    print(f"chunk size 7 run: {time.time() - t:.1f} s")
+    return out, res
+
+
+def table(out):
+    return pd.read_parquet(out / "trials.parquet")
+
+
+def test_chunk_size_invariance(run4, run7):
+    a, b = table(run4[0]), table(run7[0])
+    assert len(a) == N_TRIALS
+    # Simulation results are bit-identical; float64 metrics agree to rounding (numpy reductions
+    # over sub-batches of different sizes), well inside assert_frame_equal's tolerance.
+    pd.testing.assert_frame_equal(a, b)
+    for col in ("trial_id", "case_id", "diverged", "diverged_step", "fell", "phase_ok", "speed_mps"):
+        assert (
+            np.array_equal(a[col].to_numpy(), b[col].to_numpy(), equal_nan=True)
+            if a[col].dtype.kind == "f"
+            else (a[col] == b[col]).all()
+        ), col
+    floats = a.select_dtypes("float64").columns
+    x, y = a[floats].to_numpy(), b[floats].to_numpy()
+    assert np.array_equal(np.isnan(x), np.isnan(y))
+    assert np.nanmax(np.abs(x - y) / np.maximum(np.abs(x), 1e-9)) < 1e-12
+    assert json.loads((run7[0] / "manifest.json").read_text())["sessions"][0]["overlap"] is True
+    assert json.loads((run4[0] / "manifest.json").read_text())["sessions"][0]["overlap"] is False
+    # The Phasers are fitted on the same trials: identical.
+    for case in range(4):
+        with (
+            np.load(run4[0] / "phasers" / f"case_{case:06d}.npz") as p,
+            np.load(run7[0] / "phasers" / f"case_{case:06d}.npz") as q,
+        ):
+            assert p.files == q.files
+            for k in p.files:
+                assert np.array_equal(p[k], q[k]), (case, k)
+
+
+def test_outputs(env, run4):
+    out, res = run4
+    df = table(out)
+    from segwalk_mjx.control.params import PARAM_NAMES
+    from segwalk_mjx.metrics.gait import SUMMARY_KEYS
+
+    for col in ("trial_id", "seed", "case_id", "n_segments", "terrain", *PARAM_NAMES, *SUMMARY_KEYS):
+        assert col in df.columns, col
+    assert np.array_equal(df["trial_id"], np.arange(N_TRIALS))
+    assert (df["seed"] == 7).all() and (df["n_segments"] == 3).all()
+    assert list(df["terrain"][::8]) == ["flat", "flat", "rough", "rough"]
+    assert np.allclose(df["psi_max"][::8], [0.58, 0.6, 0.58, 0.6])
+    draws = [np.random.default_rng([7, t]).uniform(0.4, 0.7) for t in range(N_TRIALS)]
+    assert np.array_equal(df["delta_phi"], draws)
+    ok = ~df["diverged"]
+    assert np.isfinite(df.loc[ok, "speed_mps"]).all() and np.isfinite(df.loc[ok, "height_mean_m"]).all()
+    assert np.isfinite(df.loc[ok & df["phase_ok"], "period_s"]).all()
+
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["status"] == "complete" and manifest["end_time"] and manifest["wall_s"] > 0
+    assert len(manifest["sweep_hash"]) == 64 and manifest["sweep"]["sweep"]["chunk_size"] == 4
+    assert manifest["results"]["trials"] == N_TRIALS
+    for name in ("jax", "jaxlib", "mujoco", "mujoco-mjx", "numpy"):
+        assert manifest["versions"][name]
+    assert manifest["device"]["device_count"] >= 1 and manifest["device"]["device_kind"]
+    assert "xla_cpu_max_isa" in manifest["xla_flags"]
+    ledger = [json.loads(line) for line in (out / "ledger.jsonl").read_text().splitlines()]
+    assert sorted(e["chunk"] for e in ledger) == list(range(manifest["counts"]["chunks"]))
+    assert sum(e["trials"] for e in ledger) == N_TRIALS
+    kept = sorted(p.name for p in (out / "timeseries").iterdir())
+    assert kept == [f"trial_{t:06d}.npz" for t in (0, 1, 8, 9, 16, 17, 24, 25)]
+    with np.load(out / "timeseries" / "trial_000016.npz") as z:
+        assert z["seg_pos"].shape == (150, 3, 3) and z["time"].shape == (150,)
+        assert int(z["trial_id"]) == 16 and str(z["terrain"]) == "rough"
+        assert float(z["param_delta_phi"]) == draws[16]
+    assert not list(out.rglob(".*.tmp*"))
+
+    st = segwalk(env, "status", out)
+    assert st.returncode == 0 and "complete" in st.stdout and f"trials {N_TRIALS}/{N_TRIALS}" in st.stdout
+    again = segwalk(env, *run_cmd(out.parent, out, 4))
+    assert again.returncode == 0 and "nothing to do" in again.stderr
+
+
+def test_forced_divergence_is_flagged(run4):
+    out, res = run4
+    df = table(out).set_index("trial_id")
+    assert df.loc[NAN_TRIALS, "diverged"].all()
+    assert (df.loc[NAN_TRIALS, "diverged_step"] == 0).all()
+    assert df.loc[NAN_TRIALS, ["speed_mps", "height_mean_m", "period_s"]].isna().all().all()
+    assert not df.loc[NAN_TRIALS, "fell"].any()
+    others = df.index.difference(NAN_TRIALS)
+    assert not df.loc[others, "diverged"].any()
+    # Case 3 lost its whole calibration block: no Phaser, phase metrics NaN, the rest still there.
+    with np.load(out / "phasers" / "case_000003.npz") as z:
+        assert bool(z["failed"])
+    rest3 = [29, 30, 31]
+    assert not df.loc[rest3, "phase_ok"].any()
+    assert df.loc[rest3, ["period_s", "lock_time_periods", "steady_error_mean_rad"]].isna().all().all()
+    assert np.isfinite(df.loc[rest3, "speed_mps"]).all()
+    assert df.loc[[0, 8, 16], "phase_ok"].all()
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["results"]["diverged"] == len(NAN_TRIALS)
+    assert manifest["results"]["phase_failed_cases"] == 1
+    assert res.stderr.count("Phaser fit failed for case") == 1  # warned once
+    assert f"{len(NAN_TRIALS)} of {N_TRIALS} trials diverged" in res.stderr
+
+
+def test_kill_and_resume(env, workdir, run4):
+    sweep_file = workdir / "kill.toml"  # same sweep, its own file
+    sweep_file.write_text(SWEEP)
+    out = workdir / "killed"
+    log = open(workdir / "killed.log", "w")
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "segwalk_mjx.cli", *map(str, run_cmd(workdir, out, 4, sweep_file))],
+        env=env,
+        stdout=log,
+        stderr=subprocess.STDOUT,
+    )
+    ledger = out / "ledger.jsonl"
+    deadline = time.time() + 600
+    while time.time() < deadline and proc.poll() is None:
+        if ledger.is_file() and ledger.read_text().count("\n") >= 1:
+            break
+        time.sleep(0.05)
+    assert proc.poll() is None, "run ended before any chunk was in the ledger"
+    delay = random.uniform(0.0, 3.0)
+    print(f"killing {delay:.2f} s after the first ledger line")
+    time.sleep(delay)
+    assert proc.poll() is None, "run finished before the kill; make the sweep longer"
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    log.close()
+    done = ledger.read_text().count("\n")
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["status"] == "running" and not (out / "trials.parquet").exists()
+    assert 1 <= done < manifest["counts"]["chunks"]
+
+    st = segwalk(env, "status", out)
+    assert st.returncode == 0 and "interrupted" in st.stdout and "segwalk resume" in st.stdout
+    again = segwalk(env, *run_cmd(workdir, out, 4, sweep_file))
+    assert again.returncode == 2 and "segwalk resume" in again.stderr
+
+    res = segwalk(env, "resume", out, "--no-progress")
+    assert res.returncode == 0, res.stderr
+    assert f"{done} of {manifest['counts']['chunks']} chunks done" in res.stderr
+    resumed = table(out)
+    assert resumed["trial_id"].is_unique and len(resumed) == N_TRIALS
+    pd.testing.assert_frame_equal(resumed, table(run4[0]), check_exact=True)
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["status"] == "complete" and len(manifest["sessions"]) == 2
+    entries = [json.loads(line) for line in ledger.read_text().splitlines()]
+    assert sorted(e["chunk"] for e in entries) == list(range(manifest["counts"]["chunks"]))
