@@ -15,12 +15,7 @@ import os
 import pathlib
 
 
-def ensure_gl_backend():
-    """Choose an offscreen GL backend before mujoco creates a context."""
-    if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
-        os.environ["MUJOCO_GL"] = "osmesa"
-        os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
-
+from segwalk_mjx import ensure_gl_backend
 
 ensure_gl_backend()  # mujoco reads MUJOCO_GL when it is first imported
 
