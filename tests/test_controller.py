@@ -49,7 +49,7 @@ def params_in_range(draw):
         fall_reach_tol=u(0.0, 0.2),
         head_sync_delay=u(0.0, 0.03),
     )
-    p = ControllerParams(*[float(np.float32(v)) for v in p])  # what the JAX side sees exactly
+    p = ControllerParams(*[np.float32(v) for v in p])  # what the JAX side sees exactly
     return validate(p)
 
 
@@ -191,6 +191,10 @@ def test_out_of_range_parameter_is_named(field, value, fragment):
     with pytest.raises(ParameterError, match=None) as err:
         validate(DEFAULT_PARAMS._replace(**{field: value}))
     assert fragment in str(err.value)
+
+
+def test_float32_values_on_a_closed_bound_are_accepted():
+    validate(ControllerParams(*[np.float32(v) for v in DEFAULT_PARAMS]))  # psi_max 0.6 in float32
 
 
 def test_validation_checks_every_trial_of_a_sweep():

@@ -93,7 +93,11 @@ def validate(params: ControllerParams) -> ControllerParams:
 
     Works on scalars and on per-trial arrays (every trial is checked). Returns ``params``.
     """
-    values = {k: np.asarray(getattr(params, k), dtype=np.float64) for k in PARAM_NAMES}
+    # float32 arrays (what the device sees) are checked against float32 bounds, so that 0.6
+    # stored as float32 (0.6000000238) still meets "<= 0.6".
+    is32 = all(np.asarray(getattr(params, k)).dtype == np.float32 for k in PARAM_NAMES)
+    dtype = np.float32 if is32 else np.float64
+    values = {k: np.asarray(getattr(params, k), dtype=dtype) for k in PARAM_NAMES}
     errors = []
     for name in PARAM_NAMES:
         v = values[name]
@@ -101,7 +105,7 @@ def validate(params: ControllerParams) -> ControllerParams:
             errors.append(f"{name}={v.tolist()} is not finite; allowed {RANGE_TEXT[name]}")
             continue
         lo_spec, lo_open, hi_spec, hi_open = _RANGES[name]
-        lo, hi = _bound(lo_spec, values), _bound(hi_spec, values)
+        lo, hi = dtype(_bound(lo_spec, values)), dtype(_bound(hi_spec, values))
         bad = (v <= lo if lo_open else v < lo) | (v >= hi if hi_open else v > hi)
         if np.any(bad):
             first = np.flatnonzero(np.atleast_1d(bad))[0]
