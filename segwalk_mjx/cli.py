@@ -69,6 +69,10 @@ def _add_runtime_args(p: argparse.ArgumentParser):
     )
     p.add_argument("--no-cache", action="store_true", help="do not use the persistent compilation cache")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument(
+        "--devices",
+        help="shard every chunk's trials over the local devices: 'all' or a count (chunk_size must divide evenly)",
+    )
 
 
 def _runtime(args, deterministic_cpu: bool | None = None):
@@ -77,7 +81,9 @@ def _runtime(args, deterministic_cpu: bool | None = None):
     kw = {}
     if deterministic_cpu is not None:
         kw["deterministic_cpu"] = deterministic_cpu
-    return Runtime(device=args.device, cache_dir=args.cache_dir, use_cache=not args.no_cache, **kw)
+    return Runtime(
+        device=args.device, cache_dir=args.cache_dir, use_cache=not args.no_cache, devices=args.devices, **kw
+    )
 
 
 def _print_result(res: dict):

@@ -39,3 +39,48 @@ def test_sharded_rollout_equals_single_device():
     res = subprocess.run([sys.executable, "-c", SCRIPT], capture_output=True, text=True, timeout=900)
     assert res.returncode == 0, res.stderr[-3000:]
     assert "IDENTICAL" in res.stdout
+
+
+SWEEP = """
+[sweep]
+name = "two_devices"
+seed = 3
+trials = 4
+chunk_size = 2
+duration_s = 2.0
+[robot]
+segments = [3]
+[terrain]
+kinds = ["flat"]
+[metrics]
+transient_s = 0.5
+calibration_trials = 2
+"""
+
+
+def test_sweep_over_two_devices_gives_the_same_table(tmp_path):
+    """`segwalk run --devices 2` hands whole chunks to each device: the table is bit-identical."""
+    import os
+
+    import pandas as pd
+
+    sweep = tmp_path / "s.toml"
+    sweep.write_text(SWEEP)
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+    for out, extra in (("one", []), ("two", ["--devices", "2"])):
+        cmd = [sys.executable, "-m", "segwalk_mjx.cli", "run", str(sweep), "--out", str(tmp_path / out),
+               "--device", "cpu", "--no-progress", "--no-cache", *extra]
+        res = subprocess.run(cmd, capture_output=True, text=True, timeout=900, env=env)
+        assert res.returncode == 0, res.stderr[-3000:]
+    a = pd.read_parquet(tmp_path / "one" / "trials.parquet")
+    b = pd.read_parquet(tmp_path / "two" / "trials.parquet")
+    pd.testing.assert_frame_equal(a, b)
+    assert len(a) == 4
+
+
+def test_devices_beyond_what_is_there_is_a_named_error(tmp_path):
+    sweep = tmp_path / "s.toml"
+    sweep.write_text(SWEEP)
+    res = subprocess.run([sys.executable, "-m", "segwalk_mjx.cli", "run", str(sweep), "--out", str(tmp_path / "x"),
+                          "--device", "cpu", "--devices", "64"], capture_output=True, text=True, timeout=300)
+    assert res.returncode == 2 and "--devices=64" in res.stderr

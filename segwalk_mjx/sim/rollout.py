@@ -128,13 +128,19 @@ class Simulator:
             terrain_codes: (B,) int32 terrain codes (``terrain.TERRAIN_CODES``).
             nan_mask: optional (B,) bool; those trials start with NaN velocities (for testing
                 divergence handling).
-            devices: optional list of JAX devices; the trial axis is sharded across them
-                (B must be a multiple of their number). Every trial computes exactly what it
-                computes alone, so results equal the single-device run.
+            devices: optional list of JAX devices. One device: the batch runs there. Several:
+                the trial axis is sharded across them (B must be a multiple of their number);
+                every trial computes what it computes alone, up to float32 round-off (the
+                per-device batch compiles differently). For bit-identical results across device
+                counts give each device whole chunks instead (``launch(..., device=d)``).
         Returns:
             dict of numpy arrays: every Observation field with leading axes (B, T), plus
             ``time`` (T,) s, ``diverged`` (B,) bool, ``diverged_step`` (B,) int32.
         """
+        return self.collect(self.launch(trial_keys, params, terrain_codes, nan_mask, devices))
+
+    def launch(self, trial_keys, params: ControllerParams, terrain_codes, nan_mask=None, devices=None):
+        """Start a rollout asynchronously (arguments as ``rollout``); ``collect`` waits for it."""
         b = len(terrain_codes)
         if nan_mask is None:
             nan_mask = np.zeros(b, bool)
@@ -142,7 +148,13 @@ class Simulator:
         args = (trial_keys, params, jnp.asarray(terrain_codes, jnp.int32), jnp.asarray(nan_mask))
         if devices is not None and len(devices) > 1:
             args = shard_trials(args, devices)
-        obs, final = self._rollout(*args)
+        elif devices is not None:
+            args = jax.device_put(args, devices[0])
+        return self._rollout(*args)
+
+    def collect(self, launched) -> dict:
+        """Numpy results of a ``launch``ed rollout (blocks until it is done)."""
+        obs, final = launched
         out = {k: np.asarray(v) for k, v in obs._asdict().items() if v is not None}
         out["time"] = (np.arange(self.cfg.n_samples) + 1) * self.cfg.sample_dt
         out["diverged"] = np.asarray(final.diverged)

@@ -79,6 +79,7 @@ class Runtime:
     cache_dir: str | None = None  # None: $SEGWALK_CACHE_DIR or DEFAULT_CACHE_DIR
     use_cache: bool = True
     deterministic_cpu: bool = True
+    devices: str | None = None  # "all" or a count: shard each chunk's trials over that many devices
 
 
 def _backends_initialized() -> bool:
@@ -148,6 +149,16 @@ def configure_runtime(rt: Runtime, log=None) -> dict:
     info["platform"] = devices[0].platform
     info["device_kind"] = devices[0].device_kind
     info["device_count"] = len(devices)
+    info["devices_used"] = 1
+    if rt.devices is not None:
+        want = len(devices) if rt.devices == "all" else rt.devices
+        try:
+            want = int(want)
+        except ValueError:
+            raise UserError(f"--devices={rt.devices!r}: use 'all' or a count in [1, {len(devices)}]") from None
+        if not 1 <= want <= len(devices):
+            raise UserError(f"--devices={rt.devices}: {len(devices)} device(s) here; use 'all' or 1..{len(devices)}")
+        info["devices_used"] = want
     return info
 
 
@@ -273,6 +284,14 @@ class _Run:
             phase_backend=m["phase_backend"],
         )
         self.nominal_height = dims.unloaded_height(NOMINAL_ROLL)
+        self.devices = None  # shard chunks over these (None: one device)
+        n_dev = int(manifest["sessions"][-1].get("devices_used") or 1) if manifest.get("sessions") else 1
+        if n_dev > 1:
+            import jax
+
+            # Whole chunks go to devices in turn: each chunk compiles and computes exactly as it
+            # would on one device, so the table does not depend on the device count.
+            self.devices = jax.devices()[:n_dev]
 
     def warn_once(self, key: str, msg: str):
         if key not in self.warned:
@@ -325,6 +344,10 @@ class _Run:
     # ---- simulation --------------------------------------------------------------------------
     def simulate(self, sim, ids: np.ndarray) -> dict:
         """Rollout of the real trial ids ``ids`` padded to chunk_size; returns unpadded obs."""
+        return self.collect(sim, self.launch(sim, ids, None), len(ids))
+
+    def launch(self, sim, ids: np.ndarray, device):
+        """Start the rollout of ``ids`` (padded to chunk_size) on ``device`` (None: default)."""
         from segwalk_mjx.sim.rollout import trial_keys
 
         size = self.sweep.chunk_size
@@ -334,8 +357,12 @@ class _Run:
         params = ControllerParams(*[np.asarray(values[k], dtype=np.float32) for k in PARAM_NAMES])
         codes = self.sweep.terrain_codes(padded)
         nan_mask = np.isin(padded, self.nan_ids)
-        out = sim.rollout(trial_keys(self.sweep.seed, padded), params, codes, nan_mask=nan_mask)
-        out["diverged_series"] = np.asarray(out["diverged_series"])
+        devices = None if device is None else [device]
+        return sim.launch(trial_keys(self.sweep.seed, padded), params, codes, nan_mask=nan_mask, devices=devices)
+
+    @staticmethod
+    def collect(sim, launched, real: int) -> dict:
+        out = sim.collect(launched)
         return {k: (v if k == "time" else np.asarray(v)[:real]) for k, v in out.items()}
 
     @staticmethod
@@ -485,9 +512,16 @@ class _Run:
             self.calibrate_dedicated(sim, orphan)
         acc: dict[int, dict[int, dict]] = {c: {} for c in need if c not in orphan}
         buffer: list[tuple[Chunk, dict, float]] = []
-        for chunk in pending:
-            t0 = time.time()
-            obs = self.simulate(sim, chunk.trial_ids)
+        free = list(self.devices or [None])  # devices without a chunk in flight
+        in_flight: list = []  # (chunk, launched rollout, start time, device), oldest first
+        queue = list(pending)
+        while queue or in_flight:
+            while queue and free:
+                chunk, device = queue.pop(0), free.pop(0)
+                in_flight.append((chunk, self.launch(sim, chunk.trial_ids, device), time.time(), device))
+            chunk, launched, t0, device = in_flight.pop(0)
+            obs = self.collect(sim, launched, len(chunk.trial_ids))
+            free.append(device)
             ids = chunk.trial_ids
             for i, tid in enumerate(ids):
                 c = int(tid) // sweep.trials
