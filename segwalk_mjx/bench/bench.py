@@ -179,61 +179,44 @@ def _cpu_only_jax():
 
 
 def _reference_worker(args):
+    """One trial of CPU MuJoCo stepped from Python with the reference FSM (``CpuReferenceRunner``)."""
     robot, terrain, seconds, seed = args
-    import mujoco
-
     from segwalk_mjx.control.initial import STANCE_ROLL_RANGE
-    from segwalk_mjx.control.reference import LegFSM, ReferenceController, ReferenceProfile, SegmentFSM, YawFSM
-    from segwalk_mjx.model.builder import ModelIndex, build_model
-    from segwalk_mjx.terrain.generators import heights_numpy, to_hfield_data
+    from segwalk_mjx.model.dims import FOOT_RADIUS, LEG_LENGTH
+    from segwalk_mjx.sim.cpu import CpuReferenceRunner
+    from segwalk_mjx.sim.rollout import SimConfig
+    from segwalk_mjx.terrain.generators import heights_numpy
 
-    m = build_model(robot)
-    m.hfield_data[:] = np.asarray(to_hfield_data(heights_numpy(seed, terrain, robot.grid), robot.grid))
-    d = mujoco.MjData(m)
-    n = robot.n_segments
-    idx = ModelIndex.from_model(m, n)
+    runner = CpuReferenceRunner(SimConfig(robot=robot, duration=seconds))
+    n, idx = robot.n_segments, runner.index
     rng = np.random.default_rng(seed)
-    p = ControllerParams()
-    dt = m.opt.timestep
-    roll0 = rng.uniform(*STANCE_ROLL_RANGE, size=(n, 2))
-    d.qpos[idx.roll_qpos] = roll0
-    d.qpos[2] = 0.15 + 0.01 + max(0.0, float(heights_numpy(seed, terrain, robot.grid).max()))
-    segs = [
-        SegmentFSM(YawFSM("SYNC", int(rng.choice([-1, 1]))), [LegFSM("STAND", r) for r in roll0[i]]) for i in range(n)
-    ]
-    ctrl = ReferenceController(segs, p, dt)
-    profiles = [[ReferenceProfile(0.0), ReferenceProfile(roll0[i, 0]), ReferenceProfile(roll0[i, 1])] for i in range(n)]
-    n_steps = int(round(seconds / dt))
+    heights = heights_numpy(seed, terrain, robot.grid)
+    stance = rng.uniform(*STANCE_ROLL_RANGE, size=(n, 2))
+    qpos = runner.model.qpos0.copy()
+    qpos[idx.roll_qpos] = stance
+    qpos[2] = LEG_LENGTH + FOOT_RADIUS + float(heights.max())
+    codes = (rng.choice([0, 4], size=n), np.zeros(n, int), np.zeros((n, 2), int), stance)
     t0 = time.perf_counter()
-    for _ in range(n_steps):
-        contact = d.sensordata[idx.touch_adr] > p.contact_threshold
-        yt, rt = ctrl.step(d.qpos[idx.yaw_qpos], d.qpos[idx.roll_qpos], contact)
-        for i in range(n):
-            d.ctrl[idx.yaw_act[i]] = profiles[i][0].step(yt[i], p.motor_max_speed, p.motor_max_accel, dt)
-            for j in range(2):
-                d.ctrl[idx.roll_act[i, j]] = profiles[i][1 + j].step(rt[i][j], p.motor_max_speed, p.motor_max_accel, dt)
-        mujoco.mj_step(m, d)
-    return n_steps, time.perf_counter() - t0, bool(np.isfinite(d.qpos).all())
+    out = runner.run(qpos, codes, ControllerParams(), heights, -9.81)
+    return runner.cfg.n_steps, time.perf_counter() - t0, not out["diverged"]
 
 
 def bench_cpu_reference(robot: RobotConfig, terrain: str, s: BenchSettings) -> dict:
+    """(d): one process per core, each stepping whole trials. The rate counts stepping time only
+    (model build and terrain generation per trial excluded) and assumes the processes scale
+    perfectly: nproc x steps / summed stepping time, an upper bound for this baseline."""
     nproc = os.cpu_count() or 1
     jobs = [(robot, terrain, s.cpu_seconds, i) for i in range(nproc * s.cpu_trials_per_core)]
     ctx = mp.get_context("spawn")
     with ctx.Pool(nproc, initializer=_cpu_only_jax) as pool:
-        pool.map(_reference_worker, jobs[:nproc])  # warm-up: imports and model build
+        pool.map(_reference_worker, jobs[:nproc])  # warm-up: imports, JAX init, model build
         t0 = time.perf_counter()
         res = pool.map(_reference_worker, jobs)
         wall = time.perf_counter() - t0
     steps = sum(r[0] for r in res)
-    return dict(
-        row="d_cpu_reference_fsm",
-        batch=len(jobs),
-        processes=nproc,
-        steps_per_s=steps / wall,
-        wall_s=wall,
-        diverged=sum(not r[2] for r in res),
-    )
+    stepping = sum(r[1] for r in res)
+    return dict(row="d_cpu_reference_fsm", batch=len(jobs), processes=nproc, steps_per_s=nproc * steps / stepping,
+                steps_per_s_wall=steps / wall, wall_s=wall, diverged=sum(not r[2] for r in res))
 
 
 def run_bench(s: BenchSettings, out_path: str | None = None, log=print) -> dict:
