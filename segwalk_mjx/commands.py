@@ -31,7 +31,9 @@ def cmd_bench(args) -> int:
 
 # ---- render -------------------------------------------------------------------------------------
 def _args_render(p: argparse.ArgumentParser):
-    p.add_argument("results_dir", nargs="?", help="a sweep results directory (omit to render from --segments/--terrain)")
+    p.add_argument(
+        "results_dir", nargs="?", help="a sweep results directory (omit to render from --segments/--terrain)"
+    )
     p.add_argument("--trial", type=int, default=0, help="trial_id to re-simulate")
     p.add_argument("--out", required=True, help="video file, .mp4 or .gif")
     p.add_argument("--segments", type=int, default=3, help="without a results dir: robot length")
@@ -61,7 +63,9 @@ def _trial_from_results(results_dir: str, trial_id: int):
         df = pd.read_parquet(table)
     rows = df[df["trial_id"] == trial_id]
     if rows.empty:
-        raise UserError(f"--trial {trial_id} not in {results_dir} (trial_id ranges {df.trial_id.min()}..{df.trial_id.max()})")
+        raise UserError(
+            f"--trial {trial_id} not in {results_dir} (trial_id ranges {df.trial_id.min()}..{df.trial_id.max()})"
+        )
     row = rows.iloc[0]
     params = ControllerParams(*[float(row[k]) if k in row else getattr(ControllerParams(), k) for k in PARAM_NAMES])
     physics = PhysicsConfig()
@@ -90,10 +94,20 @@ def cmd_render(args) -> int:
     if not 0 < args.seconds <= 120:
         raise UserError(f"--seconds {args.seconds} outside (0, 120]")
     path = render.render_trial(
-        n, terrain_name, seed, args.trial, args.seconds, args.out, params=params, physics=physics,
-        width=args.width, height=args.height, frame_every=args.frame_every,
+        n,
+        terrain_name,
+        seed,
+        args.trial,
+        args.seconds,
+        args.out,
+        params=params,
+        physics=physics,
+        width=args.width,
+        height=args.height,
+        frame_every=args.frame_every,
     )
-    print(f"wrote {path} ({path.stat().st_size / 1e3:.0f} kB): {n} segments, {terrain_name}, seed {seed}, trial {args.trial}")
+    size_kb = path.stat().st_size / 1e3
+    print(f"wrote {path} ({size_kb:.0f} kB): {n} segments, {terrain_name}, seed {seed}, trial {args.trial}")
     return 0
 
 

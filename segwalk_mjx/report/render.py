@@ -11,9 +11,7 @@ Debian/Ubuntu's ``libosmesa6`` (``apt-get install libosmesa6``). Set before impo
 
 from __future__ import annotations
 
-import os
 import pathlib
-
 
 from segwalk_mjx import ensure_gl_backend
 
