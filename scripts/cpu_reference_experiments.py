@@ -1,0 +1,97 @@
+"""CPU MuJoCo + reference-FSM experiments quoted in docs/CONTROLLER.md and docs/BENCHMARKS.md.
+
+    python scripts/cpu_reference_experiments.py head-delay [--segments 3] [--trials 8]
+    python scripts/cpu_reference_experiments.py iterations [--segments 3] [--trials 8]
+
+Both start every trial from the same random initial phases as the MJX engine
+(``Simulator.initial_states``) and step CPU MuJoCo with the plain-Python controller, which is the
+fastest way to explore on a CPU. Printed numbers are per-trial lists or medians.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+
+os.environ.setdefault("JAX_PLATFORMS", "cpu")
+
+import numpy as np  # noqa: E402
+
+from segwalk_mjx.control.params import ControllerParams  # noqa: E402
+from segwalk_mjx.metrics import fit_phaser_from_obs, summarize_batch  # noqa: E402
+from segwalk_mjx.model import dims  # noqa: E402
+from segwalk_mjx.model.builder import PhysicsConfig, RobotConfig  # noqa: E402
+from segwalk_mjx.sim.cpu import CpuReferenceRunner  # noqa: E402
+from segwalk_mjx.sim.rollout import SimConfig, Simulator, trial_keys  # noqa: E402
+from segwalk_mjx.terrain.generators import TERRAIN_CODES  # noqa: E402
+
+
+def run_trials(cfg: SimConfig, terrain: str, n_trials: int, params: ControllerParams, seed=0) -> dict:
+    """Batch-shaped observations of ``n_trials`` CPU reference trials from the engine's initial states."""
+    sim = Simulator(cfg)
+    codes = np.full(n_trials, TERRAIN_CODES[terrain])
+    keys = trial_keys(seed, np.arange(n_trials))
+    st = sim.initial_states(keys, params, codes)
+    heights = np.asarray(sim.terrain(keys, codes, params.rough_z_scale))
+    runner = CpuReferenceRunner(cfg)
+    gravity = 0.0 if terrain == "floating" else -dims.GRAVITY
+    obs = []
+    for b in range(n_trials):
+        fsm_codes = tuple(np.asarray(x[b]) for x in (st.ctrl.yaw_code, st.ctrl.yaw_steps, st.ctrl.leg_code,
+                                                     st.ctrl.stance_target))
+        obs.append(runner.run(np.asarray(st.data.qpos[b], np.float64), fsm_codes, params, heights[b], gravity))
+    batch = {k: np.stack([o[k] for o in obs]) for k in obs[0] if k not in ("time", "diverged")}
+    batch["time"] = obs[0]["time"]
+    batch["diverged"] = np.array([o["diverged"] for o in obs])
+    return batch
+
+
+def neighbour_yaw_correlation(batch, last=100) -> np.ndarray:
+    """(B,) mean correlation of neighbouring segments' yaw over the last samples (-1 = anti-phase)."""
+    y = batch["yaw"][:, -last:]
+    n = y.shape[-1]
+    return np.array([np.mean([np.corrcoef(t[:, i], t[:, i + 1])[0, 1] for i in range(n - 1)]) for t in y])
+
+
+def heading_change(batch) -> np.ndarray:
+    v = batch["seg_pos"][:, :, 0] - batch["seg_pos"][:, :, -1]
+    h = np.unwrap(np.arctan2(v[..., 1], v[..., 0]), axis=1)
+    return np.abs(h[:, -1] - h[:, 0])
+
+
+def head_delay(args):
+    cfg = SimConfig(robot=RobotConfig(args.segments), duration=15.0)
+    for delay in (0.0, 0.1, 0.2):
+        b = run_trials(cfg, "flat", args.trials, ControllerParams(head_sync_delay=delay))
+        print(f"head_sync_delay {delay:.1f} s: neighbour yaw corr {neighbour_yaw_correlation(b).round(2)} "
+              f"|heading change| {heading_change(b).round(2)} rad")
+
+
+def iterations(args):
+    phaser = None
+    for it, ls in ((4, 8), (2, 4), (1, 4)):
+        robot = RobotConfig(args.segments, physics=PhysicsConfig(iterations=it, ls_iterations=ls))
+        b = run_trials(SimConfig(robot=robot, duration=20.0), "flat", args.trials, ControllerParams())
+        if phaser is None:
+            phaser = fit_phaser_from_obs([b], transient_s=2.0)
+        s = summarize_batch(b, phaser, nominal_height=dims.unloaded_height(-0.8),
+                            body_length=args.segments * dims.SEGMENT_SPACING)
+
+        def med(k, s=s):
+            return f"{np.nanmedian(s[k]):.3f}"
+
+        print(f"iterations {it} / ls {ls}: speed {med('speed_mps')} m/s, period {med('period_s')} s, "
+              f"steady error {med('steady_error_mean_rad')} rad, fell {int(s['fell'].sum())}/{args.trials}")
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("experiment", choices=("head-delay", "iterations"))
+    p.add_argument("--segments", type=int, default=3)
+    p.add_argument("--trials", type=int, default=8)
+    args = p.parse_args()
+    {"head-delay": head_delay, "iterations": iterations}[args.experiment](args)
+
+
+if __name__ == "__main__":
+    main()
