@@ -2,6 +2,7 @@
 
     python scripts/cpu_reference_experiments.py head-delay [--segments 3] [--trials 8]
     python scripts/cpu_reference_experiments.py iterations [--segments 3] [--trials 8]
+    python scripts/cpu_reference_experiments.py roughness [--segments 3] [--trials 8]
 
 Both start every trial from the same random initial phases as the MJX engine
 (``Simulator.initial_states``) and step CPU MuJoCo with the plain-Python controller, which is the
@@ -84,13 +85,27 @@ def iterations(args):
               f"steady error {med('steady_error_mean_rad')} rad, fell {int(s['fell'].sum())}/{args.trials}")
 
 
+def roughness(args):
+    phaser = None
+    cfg = SimConfig(robot=RobotConfig(args.segments), duration=20.0)
+    for z in (0.05, 0.1, 0.2, 0.3):
+        b = run_trials(cfg, "rough", args.trials, ControllerParams(rough_z_scale=z))
+        if phaser is None:
+            phaser = fit_phaser_from_obs([b], transient_s=2.0)
+        s = summarize_batch(b, phaser, nominal_height=dims.unloaded_height(-0.8),
+                            body_length=args.segments * dims.SEGMENT_SPACING)
+        print(f"rough_z_scale {z:.2f} m: fell {int(s['fell'].sum())}/{args.trials}, locked "
+              f"{int(np.isfinite(s['lock_time_periods']).sum())}/{args.trials}, "
+              f"median speed {np.nanmedian(s['speed_mps']):.3f} m/s")
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("experiment", choices=("head-delay", "iterations"))
+    p.add_argument("experiment", choices=("head-delay", "iterations", "roughness"))
     p.add_argument("--segments", type=int, default=3)
     p.add_argument("--trials", type=int, default=8)
     args = p.parse_args()
-    {"head-delay": head_delay, "iterations": iterations}[args.experiment](args)
+    {"head-delay": head_delay, "iterations": iterations, "roughness": roughness}[args.experiment](args)
 
 
 if __name__ == "__main__":

@@ -12,8 +12,9 @@ Terrains (paper, "Experimental Setup"):
   its highest is ``z_scale`` (m, peak-to-peak). The paper's "z-scale = 0.3" read as MuJoCo's
   hfield elevation size (a [0, 1] GP sample times 0.3 m) gives 0.3 m peak-to-peak, height
   std about 5 cm with slopes about 14 degrees, which is 2.2 times the robot's standing height:
-  on it our robot turns over in most trials (CPU MuJoCo, reference controller, 6 trials: 5
-  fell). The default is therefore 0.1 m (std about 1.7 cm); ``rough_z_scale`` is a per-trial
+  on it our hexapod turns over (``python scripts/cpu_reference_experiments.py roughness``, CPU
+  MuJoCo with the reference controller, 8 trials each: 0.3 m 8/8 fell, 0.2 m 5/8, 0.1 m 5/8,
+  0.05 m 1/8). The default is 0.1 m (std about 1.7 cm); ``rough_z_scale`` is a per-trial
   parameter and ``sweeps/roughness.toml`` sweeps it up to the literal 0.3 m.
 - HILL: z = h (1 - ((x - xc) / w)^2) on |x - xc| < w, so the slope runs linearly from
   +atan(max_slope) to -atan(max_slope) (13.3 degrees), with h = w tan(13.3 deg) / 2.
