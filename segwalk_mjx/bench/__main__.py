@@ -20,6 +20,7 @@ def add_arguments(p: argparse.ArgumentParser):
     p.add_argument("--iterations", type=int)
     p.add_argument("--ls-iterations", type=int)
     p.add_argument("--skip-cpu", action="store_true", help="skip rows (c), (d)")
+    p.add_argument("--compile-cache", action="store_true", help="also time cold vs warm-cache compiles")
     p.add_argument("--out", default="bench_record.json", help="JSON record path")
 
 
@@ -30,6 +31,7 @@ def settings_from(args) -> BenchSettings:
         if v is not None:
             kw[name] = tuple(v) if isinstance(v, list) else v
     kw["skip_cpu"] = args.skip_cpu
+    kw["compile_cache"] = args.compile_cache
     return BenchSettings(**kw)
 
 

@@ -40,6 +40,7 @@ class BenchSettings:
     ls_iterations: int = 8
     obs_every: int = 20
     skip_cpu: bool = False
+    compile_cache: bool = False  # also time cold vs warm persistent-cache compiles (2 subprocesses)
 
 
 def _median_time(fn, repeats):
@@ -219,6 +220,39 @@ def bench_cpu_reference(robot: RobotConfig, terrain: str, s: BenchSettings) -> d
                 steps_per_s_wall=steps / wall, wall_s=wall, diverged=sum(not r[2] for r in res))
 
 
+_COMPILE_PROBE = """
+import os, sys, time
+import jax
+jax.config.update("jax_compilation_cache_dir", sys.argv[2])
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+import numpy as np
+from segwalk_mjx.control.params import ControllerParams
+from segwalk_mjx.model.builder import RobotConfig
+from segwalk_mjx.sim.rollout import SimConfig, Simulator, trial_keys
+sim = Simulator(SimConfig(robot=RobotConfig(int(sys.argv[1])), duration=0.2))
+t0 = time.perf_counter()
+sim.rollout(trial_keys(0, np.arange(4)), ControllerParams(), np.full(4, 2))
+print("FIRST_CALL_S", time.perf_counter() - t0)
+"""
+
+
+def bench_compile_cache(n_segments: int) -> dict:
+    """Time the first rollout call (compile + a 0.2 s run) in a fresh process, twice, sharing a new
+    persistent compilation cache: the first is cold, the second reads the cache."""
+    import subprocess
+    import sys
+    import tempfile
+
+    times = []
+    with tempfile.TemporaryDirectory() as cache:
+        for _ in range(2):
+            res = subprocess.run([sys.executable, "-c", _COMPILE_PROBE, str(n_segments), cache],
+                                 capture_output=True, text=True, check=True)
+            line = [ln for ln in res.stdout.splitlines() if ln.startswith("FIRST_CALL_S")][-1]
+            times.append(float(line.split()[1]))
+    return dict(n_segments=n_segments, cold_first_call_s=times[0], warm_cache_first_call_s=times[1])
+
+
 def run_bench(s: BenchSettings, out_path: str | None = None, log=print) -> dict:
     import jax
     import mujoco
@@ -257,6 +291,11 @@ def run_bench(s: BenchSettings, out_path: str | None = None, log=print) -> dict:
         settings=dataclasses.asdict(s),
         rows=rows,
     )
+    if s.compile_cache:
+        record["compile_cache"] = [bench_compile_cache(n) for n in s.segments]
+        for c in record["compile_cache"]:
+            log(f"N={c['n_segments']} first rollout call: cold {c['cold_first_call_s']:.1f} s, "
+                f"warm persistent cache {c['warm_cache_first_call_s']:.1f} s")
     _ratios(record)
     log(table(record))
     if out_path:
