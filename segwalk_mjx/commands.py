@@ -3,14 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import pathlib
 
 from segwalk_mjx.cli import Command, register
-
-
-class UserError(Exception):
-    """Bad input from the user: one line, exit 2."""
+from segwalk_mjx.sweep.config import UserError  # the CLI prints it as one line and exits 2
 
 
 # ---- bench --------------------------------------------------------------------------------------
@@ -72,7 +70,7 @@ def _trial_from_results(results_dir: str, trial_id: int):
     manifest = root / "manifest.json"
     if manifest.exists():
         sweep = json.loads(manifest.read_text()).get("sweep", {})
-        known = {f.name for f in __import__("dataclasses").fields(PhysicsConfig)}
+        known = {f.name for f in dataclasses.fields(PhysicsConfig)}
         physics = PhysicsConfig(**{k: v for k, v in sweep.get("physics", {}).items() if k in known})
     return int(row["n_segments"]), str(row["terrain"]), int(row["seed"]), params, physics
 
@@ -127,19 +125,6 @@ def cmd_report(args) -> int:
     return 0
 
 
-def _wrap(fn):
-    def handler(args) -> int:
-        try:
-            return fn(args)
-        except UserError as e:
-            import sys
-
-            print(f"segwalk: error: {e}", file=sys.stderr)
-            return 2
-
-    return handler
-
-
-register(Command("bench", "throughput of the engine vs bare mjx.step vs CPU MuJoCo", _args_bench, _wrap(cmd_bench)))
-register(Command("render", "re-simulate one trial and render it to .mp4/.gif", _args_render, _wrap(cmd_render)))
-register(Command("report", "figures and report.md of a results directory", _args_report, _wrap(cmd_report)))
+register(Command("bench", "throughput of the engine vs bare mjx.step vs CPU MuJoCo", _args_bench, cmd_bench))
+register(Command("render", "re-simulate one trial and render it to .mp4/.gif", _args_render, cmd_render))
+register(Command("report", "figures and report.md of a results directory", _args_report, cmd_report))
