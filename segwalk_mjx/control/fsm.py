@@ -62,7 +62,7 @@ def fsm_step(state: FSMState, sensors: Sensors, params: ControllerParams, delays
     go_sync = (phase == SYNC) & (head_may_go | (~is_head & front_strokes_other_way))
     go_rise = (phase == WAIT_RISE) & (lifted_leg_state == READY) & (state.yaw_steps >= rise_steps)
     go_swing = (phase == SWING) & (s * sensors.yaw >= params.psi_thres)
-    go_fall = (phase == WAIT_FALL) & (state.yaw_steps >= fall_steps)
+    go_fall = (phase == WAIT_FALL) & (lifted_leg_state == STAND) & (state.yaw_steps >= fall_steps)
     new_phase = jnp.where(
         go_sync, WAIT_RISE, jnp.where(go_rise, SWING, jnp.where(go_swing, WAIT_FALL, jnp.where(go_fall, SYNC, phase)))
     )

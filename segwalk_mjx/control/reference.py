@@ -105,7 +105,11 @@ class ReferenceController:
                 if s * yaw_angle[i] >= p.psi_thres:
                     next_phase = WAIT_FALL  # the leg is told to touch down (step 2)
             elif phase == WAIT_FALL:
-                if yaw.steps_in_state >= self.fall_steps:
+                # WAIT_FALL gives the leg time to fall (paper: T_fall lets the leg "rise and fall
+                # before swinging"): it ends once T_fall has passed and the falling leg stands, so
+                # the next stroke never lifts the other leg while this one is still in the air.
+                leg_down = old_legs[i][LIFTED_LEG[s]] == STAND
+                if leg_down and yaw.steps_in_state >= self.fall_steps:
                     next_phase, next_dir = SYNC, -s
             if (next_phase, next_dir) != (phase, s):
                 yaw.phase, yaw.direction, yaw.steps_in_state = next_phase, next_dir, 0

@@ -3,8 +3,8 @@
 Kinematic tree: the free joint sits on the middle segment, the chain grows toward the head
 (+x) and the tail (-x) from there, which halves the tree depth MJX walks level by level
 (NOTES 3). Per segment: backbone body (yaw motor), hip body on the yaw hinge (two roll motors),
-two legs of 3 rigid pieces joined by 2 compliant hinges, a sphere foot with a touch site. Only
-feet collide, and only with the terrain.
+two legs of 3 rigid pieces joined by 2 compliant hinges, a sphere foot with a touch site. Feet
+and two body spheres per segment (under the roll motors) collide, and only with the terrain.
 
 Sign conventions (paper): yaw psi positive = clockwise seen from above (hinge axis -z); leg roll
 phi positive = up for both legs (left axis +x, right axis -x). Segment 0 is the head.
@@ -64,10 +64,11 @@ class RobotConfig:
     n_segments: int = 3
     physics: PhysicsConfig = PhysicsConfig()
     grid: TerrainGrid = DEFAULT_GRID
-    servo_kp: float = dims.DEFAULT_KP  # N m/rad; baked default, swept per trial in the engine
+    servo_kp: float = dims.DEFAULT_KP  # N m/rad; baked into the compiled model
     servo_kv: float = dims.DEFAULT_KV  # N m s/rad
     flex_stiffness: float | None = None  # N m/rad; None = derived from the design criterion
     backbone_stiffness: float = dims.BACKBONE_PITCH_STIFFNESS  # N m/rad
+    body_contact: bool = True  # spheres under the roll motors collide with the terrain
 
     def __post_init__(self):
         if not isinstance(self.n_segments, int) or not 2 <= self.n_segments <= MAX_SEGMENTS:
@@ -158,6 +159,21 @@ def _add_leg(cfg: RobotConfig, hip, seg: int, side: int):
     site.size = [1.5 * dims.FOOT_RADIUS, 0, 0]
 
 
+def _contact_sphere(body, name, pos, cfg: RobotConfig):
+    """Massless sphere that collides with the terrain only (body contact)."""
+    g = body.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_SPHERE)
+    g.size = [dims.BODY_CONTACT_RADIUS, 0, 0]
+    g.pos = list(pos)
+    g.mass = 0.0
+    g.rgba = [0.2, 0.2, 0.2, 0.0]
+    g.contype = 0
+    g.conaffinity = 1
+    g.condim = cfg.physics.foot_condim
+    g.friction = [cfg.physics.friction, 0.005, 0.0001]
+    g.solref = [max(0.005, 2.5 * cfg.physics.timestep), 1.0]
+    return g
+
+
 def _add_segment_contents(cfg: RobotConfig, body, seg: int):
     pla = (0.9, 0.75, 0.3, 1)
     motor = (0.15, 0.15, 0.15, 1)
@@ -173,16 +189,14 @@ def _add_segment_contents(cfg: RobotConfig, body, seg: int):
         armature=dims.MX64_ARMATURE,
     )
     _box(hip, f"seg{seg}_hip_plate", dims.HIP_PLATE, dims.HIP_PLATE_MASS, pos=(0, 0, 0.0), rgba=pla)
-    roll_motor = (dims.MX64_SIZE[0], dims.MX64_SIZE[1] * 0.5, dims.MX64_SIZE[2])
+    # Roll motors side by side across the segment, shaft along x; a contact sphere under each.
+    roll_motor = (dims.MX64_SIZE[2], dims.MX64_SIZE[0], dims.MX64_SIZE[1])
+    motor_z = dims.ROLL_MOTOR_CENTRE_Z
     for side, sgn in ((0, 1.0), (1, -1.0)):
-        _box(
-            hip,
-            f"seg{seg}_roll_motor_{LEG_SIDES[side]}",
-            (roll_motor[0], 0.04, roll_motor[2]),
-            dims.MX64_MASS,
-            pos=(0, sgn * (dims.HIP_HALF_WIDTH - 0.022), 0),
-            rgba=motor,
-        )
+        y = sgn * dims.MX64_SIZE[0] / 2
+        _box(hip, f"seg{seg}_roll_motor_{LEG_SIDES[side]}", roll_motor, dims.MX64_MASS, pos=(0, y, motor_z), rgba=motor)
+        if cfg.body_contact:
+            _contact_sphere(hip, f"seg{seg}_{LEG_SIDES[side]}_belly", (0, y, dims.BODY_CONTACT_Z), cfg)
         _add_leg(cfg, hip, seg, side)
 
 

@@ -121,13 +121,14 @@ def nanquantiles(stack: np.ndarray, qs: Sequence[float], axis: int = 0) -> np.nd
 
 
 def success_mask(df) -> np.ndarray:
-    """Per-row success: phase-locked, did not fall, did not diverge."""
+    """Per-row success: phase-locked, did not fall, did not diverge, crossed the terrain's feature."""
     if len(df) == 0:
         return np.zeros(0, dtype=bool)
     locked = np.isfinite(df["lock_time_periods"].to_numpy(dtype=np.float64))
     fell = df["fell"].to_numpy(dtype=bool) if "fell" in df else np.zeros(len(df), bool)
     div = df["diverged"].to_numpy(dtype=bool) if "diverged" in df else np.zeros(len(df), bool)
-    return locked & ~fell & ~div
+    crossed = df["traversed"].to_numpy(dtype=bool) if "traversed" in df else np.ones(len(df), bool)
+    return locked & ~fell & ~div & crossed
 
 
 def ordered_terrains(names: Iterable[str]) -> list[str]:

@@ -19,7 +19,9 @@ defaults are listed. Unknown sections or keys are errors.
     ``control_decimation``), ``control_decimation`` (int >= 1), ``heading_spread`` (rad, [0, pi]),
     ``max_speed`` (divergence threshold, > 0).
 ``[terrain]``
-    ``kinds`` (list of names from ``TERRAIN_NAMES``, default ["flat"]).
+    ``kinds`` (list of names from ``TERRAIN_NAMES``, default ["flat"]); ``duration_s`` (table of
+    terrain name -> seconds in (0, 3600], default {}: per-terrain trial length overriding
+    ``sweep.duration_s``, e.g. long enough to cross the hill and the stairs).
 ``[params]``
     Any ``ControllerParams`` field; unnamed fields keep their defaults. A value is one of
     ``0.5`` (fixed), ``[0.1, 0.2]`` (grid axis), ``{range = [lo, hi], n = K}`` (grid axis of K
@@ -40,7 +42,7 @@ axis in file order); each case holds ``trials`` consecutive trial ids,
 ``trial_id = case_id * trials + k``. Random parameters of a trial are drawn, in ``PARAM_NAMES``
 order, from ``np.random.default_rng([seed, trial_id])``, so nothing depends on chunking.
 
-Chunks: trials are grouped by segment count (one compiled simulator each). Within a group the
+Chunks: trials are grouped by segment count and trial duration (one compiled simulator each). Within a group the
 first min(calibration_trials, trials) trials of every case (the case's calibration block) come
 first, then all other trials in trial_id order; the sequence is cut into chunks of
 ``chunk_size``. A calibration block never straddles two chunks when it fits in one (the chunk
@@ -126,7 +128,7 @@ _SCHEMA: dict[str, dict[str, tuple[str, object]]] = {
         "heading_spread": ("float", _SIM_DEFAULTS.heading_spread),
         "max_speed": ("float", _SIM_DEFAULTS.max_speed),
     },
-    "terrain": {"kinds": ("str_list", ["flat"])},
+    "terrain": {"kinds": ("str_list", ["flat"]), "duration_s": ("float_table", {})},
     "params": {name: ("param", getattr(ControllerParams(), name)) for name in PARAM_NAMES},
     "metrics": {
         "calibration_trials": ("int", 8),
@@ -178,6 +180,7 @@ class Case:
     grid: dict  # grid parameter name -> value
     first_trial: int
     trials: int
+    duration_s: float  # s simulated per trial (terrain.duration_s, else sweep.duration_s)
 
     @property
     def trial_ids(self) -> np.ndarray:
@@ -193,6 +196,11 @@ class Chunk:
     chunk_id: int
     n_segments: int
     trial_ids: np.ndarray  # (<= chunk_size,) int64, not necessarily contiguous
+    duration_s: float = 20.0  # s per trial, one value per chunk (one compiled rollout)
+
+    @property
+    def group(self) -> tuple[int, float]:
+        return (self.n_segments, self.duration_s)
 
     def padded(self, size: int) -> np.ndarray:
         """Trial ids padded to ``size`` by repeating the last one."""
@@ -238,11 +246,12 @@ class Sweep:
     def n_trials(self) -> int:
         return len(self.cases) * self.trials
 
-    def sim_config(self, n_segments: int) -> SimConfig:
+    def sim_config(self, n_segments: int, duration_s: float | None = None) -> SimConfig:
+        """Rollout settings of one group (``duration_s`` None: the sweep's default duration)."""
         sim = self.resolved["sim"]
         return SimConfig(
             robot=RobotConfig(n_segments, physics=self.physics),
-            duration=self.duration_s,
+            duration=self.duration_s if duration_s is None else duration_s,
             obs_every=sim["obs_every"],
             control_decimation=sim["control_decimation"],
             heading_spread=sim["heading_spread"],
@@ -306,15 +315,27 @@ class Sweep:
                 seen.append(c.n_segments)
         return seen
 
+    def group_keys(self) -> list[tuple[int, float]]:
+        """(segment count, duration s) of every compiled rollout, in enumeration order."""
+        seen = []
+        for c in self.cases:
+            if (c.n_segments, c.duration_s) not in seen:
+                seen.append((c.n_segments, c.duration_s))
+        return seen
+
     def chunks(self) -> list[Chunk]:
         if self._chunks is None:
             out = []
-            for n in self.groups():
-                cases = [c for c in self.cases if c.n_segments == n]
+            for n, duration in self.group_keys():
+                cases = [c for c in self.cases if c.n_segments == n and c.duration_s == duration]
                 for ids in _group_layout(cases, self.calibration_count, self.chunk_size):
-                    out.append(Chunk(len(out), n, np.asarray(ids, dtype=np.int64)))
+                    out.append(Chunk(len(out), n, np.asarray(ids, dtype=np.int64), duration))
             self._chunks = out
         return self._chunks
+
+    def env_steps(self) -> int:
+        """Physics steps of all chunks, padding included."""
+        return sum(self.chunk_size * self.sim_config(c.n_segments, c.duration_s).n_steps for c in self.chunks())
 
     def summary(self) -> str:
         grid = {n: p for n, p in self.params.items() if p.kind == "grid"}
@@ -322,7 +343,9 @@ class Sweep:
         chunks = self.chunks()
         lines = [
             f"sweep {self.name!r} (hash {self.hash[:12]}): valid",
-            f"  segments {self.segments}; terrains {self.terrains}; duration {self.duration_s:g} s; seed {self.seed}",
+            f"  segments {self.segments}; terrains {self.terrains}; duration {self.duration_s:g} s"
+            + "".join(f" ({k} {v:g} s)" for k, v in self.resolved["terrain"]["duration_s"].items())
+            + f"; seed {self.seed}",
             "  grid: "
             + (", ".join(f"{n} ({len(p.values)} values)" for n, p in grid.items()) if grid else "none")
             + "; random: "
@@ -332,8 +355,7 @@ class Sweep:
             + f"; trials per case {self.trials}; total trials {self.n_trials}",
             f"  chunks {len(chunks)} of {self.chunk_size} trials"
             + "".join(f"; {n} segments: {sum(c.n_segments == n for c in chunks)}" for n in self.groups()),
-            f"  compiled simulators {len(self.groups())}; env-steps "
-            f"{len(chunks) * self.chunk_size * self.sim_config(self.segments[0]).n_steps:.3g} (incl. padding)",
+            f"  compiled simulators {len(self.group_keys())}; env-steps {self.env_steps():.3g} (incl. padding)",
         ]
         return "\n".join(lines)
 
@@ -481,6 +503,11 @@ def _check_type(field: str, kind: str, value, errors: list[str]):
         if not items or not all(_is_int(v) for v in items):
             errors.append(f"{field}={_show(value)} must be an integer or a non-empty array of integers")
         return list(items)
+    if kind == "float_table":
+        if not isinstance(value, dict) or not all(_is_num(v) and math.isfinite(v) for v in value.values()):
+            errors.append(f"{field}={_show(value)} must be a table of finite numbers, e.g. {{hill = 40.0}}")
+            return value if isinstance(value, dict) else {}
+        return {k: float(v) for k, v in value.items()}
     if kind == "str_list":
         if not isinstance(value, list) or not value or not all(isinstance(v, str) for v in value):
             errors.append(f"{field}={_show(value)} must be a non-empty array of strings")
@@ -578,6 +605,12 @@ def _check_ranges(resolved: dict, errors: list[str], bad: set[str]):
                 errors.append(f"terrain.kinds: {k!r} is not a terrain; allowed: {', '.join(TERRAIN_NAMES)}")
         if len(set(kinds)) != len(kinds):
             errors.append(f"terrain.kinds={kinds} repeats a terrain")
+    if ok("terrain.duration_s"):
+        for k, v in resolved["terrain"]["duration_s"].items():
+            if k not in TERRAIN_NAMES:
+                errors.append(f"terrain.duration_s: {k!r} is not a terrain; allowed: {', '.join(TERRAIN_NAMES)}")
+            elif not 0 < v <= 3600:
+                errors.append(f"terrain.duration_s.{k}={v:g} outside allowed range (0, 3600] s")
     for key, value in resolved["physics"].items():  # one field at a time: every message
         if ok(f"physics.{key}"):
             try:
@@ -611,12 +644,13 @@ def _check_ranges(resolved: dict, errors: list[str], bad: set[str]):
         errors.append(f"metrics.transient_s={met['transient_s']:g} must be >= 0")
     elif not errors and not bad:
         sample_dt = resolved["physics"]["timestep"] * sim["obs_every"]
-        n_samples = max(1, int(round(s["duration_s"] / sample_dt)))
+        shortest = min([s["duration_s"], *resolved["terrain"]["duration_s"].values()])
+        n_samples = max(1, int(round(shortest / sample_dt)))
         steady = np.sum((np.arange(n_samples) + 1) * sample_dt >= met["transient_s"])
         if steady < 2:
             errors.append(
                 f"metrics.transient_s={met['transient_s']:g} leaves {steady} observation samples of the "
-                f"{s['duration_s']:g} s trial; allowed [0, {s['duration_s'] - 2 * sample_dt:g}] s "
+                f"{shortest:g} s trial; allowed [0, {shortest - 2 * sample_dt:g}] s "
                 f"(at least 2 samples of {sample_dt:g} s after the transient)"
             )
     out = resolved["output"]
@@ -655,9 +689,9 @@ def _expand_cases(resolved: dict, specs: dict[str, ParamSpec], errors: list[str]
         for terrain in resolved["terrain"]["kinds"]:
             for combo in combos_kept:
                 cid = len(cases)
-                cases.append(
-                    Case(cid, n, terrain, dict(zip(grid_names, combo, strict=True)), cid * s["trials"], s["trials"])
-                )
+                duration = resolved["terrain"]["duration_s"].get(terrain, s["duration_s"])
+                grid = dict(zip(grid_names, combo, strict=True))
+                cases.append(Case(cid, n, terrain, grid, cid * s["trials"], s["trials"], duration))
     dropped = (len(combos) - len(combos_kept)) * len(resolved["robot"]["segments"]) * len(resolved["terrain"]["kinds"])
     return cases, dropped
 

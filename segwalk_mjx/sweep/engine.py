@@ -423,6 +423,14 @@ class _Run:
         table["diverged"] = diverged
         table["diverged_step"] = np.asarray(obs["diverged_step"], np.int64)
         table["fell"] = metrics["fell"].astype(bool) & ~diverged
+        # Whole traversals: the body centroid ends past the last point the terrain's feature can
+        # reach (terrains without a feature count as traversed).
+        centroid_x = np.asarray(obs["seg_pos"][:, :, :, 0], np.float64).mean(axis=-1)  # (B, T) m
+        table["progress_m"] = centroid_x[:, -1] - centroid_x[:, 0]
+        from segwalk_mjx.terrain.generators import feature_end
+
+        ends = np.array([feature_end(t) for t in table["terrain"]], np.float64)
+        table["traversed"] = np.where(np.isnan(ends), True, centroid_x[:, -1] > ends) & ~diverged
         table["phase_ok"] = phase_ok & ~diverged
         table["metrics_ok"] = metrics_ok
         return pd.DataFrame(table)
@@ -498,9 +506,10 @@ class _Run:
             future.result()  # re-raises a failure of the worker
 
     # ---- groups ------------------------------------------------------------------------------
-    def run_group(self, n_segments: int, pending: list[Chunk]):
+    def run_group(self, group: tuple[int, float], pending: list[Chunk]):
+        """Run the pending chunks of one (segment count, duration) group on one compiled simulator."""
         sweep = self.sweep
-        sim = get_simulator(sweep.sim_config(n_segments))
+        sim = get_simulator(sweep.sim_config(*group))
         m = sweep.calibration_count
         pending_ids = set(int(t) for c in pending for t in c.trial_ids)
         case_ids = sorted(set(int(c) for ch in pending for c in sweep.case_of(ch.trial_ids)))
@@ -574,10 +583,10 @@ class _Run:
             smoothing=0.1,
         )
         try:
-            for n in sweep.groups():
-                group = [c for c in pending if c.n_segments == n]
+            for key in sweep.group_keys():
+                group = [c for c in pending if c.group == key]
                 if group:
-                    self.run_group(n, group)
+                    self.run_group(key, group)
             self.drain()
         finally:
             if self._pool is not None:

@@ -16,9 +16,13 @@ Terrains (paper, "Experimental Setup"):
   MuJoCo with the reference controller, 8 trials each: 0.3 m 8/8 fell, 0.2 m 5/8, 0.1 m 5/8,
   0.05 m 1/8). The default is 0.1 m (std about 1.7 cm); ``rough_z_scale`` is a per-trial
   parameter and ``sweeps/roughness.toml`` sweeps it up to the literal 0.3 m.
-- HILL: z = h (1 - ((x - xc) / w)^2) on |x - xc| < w, so the slope runs linearly from
-  +atan(max_slope) to -atan(max_slope) (13.3 degrees), with h = w tan(13.3 deg) / 2.
+- HILL: "quadratic slopes ranging from -13.3 to 13.3 degrees" read as a smooth hill of four
+  quadratic pieces: the slope rises linearly from 0 to +13.3 degrees, falls back to 0 at the top,
+  on to -13.3 degrees and back to 0 at the far foot. No slope kinks (a single parabola has two,
+  at its feet). The robot climbs it and comes down again.
 - STAIRS: 10 steps up, a landing of one tread, 10 steps down; tread 0.2 m, riser 0.04 m.
+Hill and stairs begin 0.5-0.7 m ahead (per trial); ``feature_end`` is where they are surely over,
+the line a trial must cross to count as ``traversed``.
 """
 
 from __future__ import annotations
@@ -29,7 +33,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from segwalk_mjx.model.dims import SEGMENT_SPACING
+from segwalk_mjx.model.dims import SEGMENT_SPACING, STAIR_RISER, STAIR_TREAD
 from segwalk_mjx.terrain.grid import DEFAULT_GRID, TerrainGrid
 
 FLOATING, FLAT, ROUGH, HILL, STAIRS = 0, 1, 2, 3, 4
@@ -40,10 +44,14 @@ ROUGH_Z_SCALE = 0.1  # m, peak-to-peak height of rough terrain (see module docst
 PAPER_LITERAL_ROUGH_Z_SCALE = 0.3  # m, the paper's z-scale read literally
 ROUGH_CORR_LENGTH = SEGMENT_SPACING  # m, GP correlation length ("frequency ~ segment length")
 HILL_MAX_SLOPE_DEG = 13.3  # degrees (paper)
-HILL_HALF_WIDTH = 2.0  # m
-STAIR_TREAD = 0.2  # m (paper)
-STAIR_RISER = 0.04  # m (paper)
+HILL_LENGTH = 2.4  # m, foot to foot: a 0.14 m hill, about 1.3 robot heights (reconstruction)
+HILL_START = 0.5  # m, earliest hill foot: just ahead of the head's feet (head starts at x = 0.3)
+STAIR_TREAD = STAIR_TREAD  # m (paper)
+STAIR_RISER = STAIR_RISER  # m (paper)
 STAIR_COUNT = 10  # up, then the same number down (paper)
+STAIR_START = 0.5  # m, earliest first riser
+START_SPREAD = STAIR_TREAD  # m, hill foot and first riser drawn uniformly in [start, start + one tread]
+STAIR_LENGTH = (2 * STAIR_COUNT) * STAIR_TREAD  # m, first riser to the last (the top tread is a landing)
 
 
 def _mesh(grid: TerrainGrid):
@@ -81,24 +89,54 @@ def rough(
 
 
 def hill(key: jax.Array, grid: TerrainGrid = DEFAULT_GRID, max_slope_deg: float = HILL_MAX_SLOPE_DEG) -> jax.Array:
-    """Quadratic hill heights (m), shape (nrow, ncol); its centre is drawn in [2.6, 3.4] m."""
+    """Smooth hill heights (m), shape (nrow, ncol), starting at a foot drawn in [HILL_START, +START_SPREAD] m.
+
+    Four quadratic pieces with the slope running linearly 0 -> +max -> 0 (top) -> -max -> 0 over
+    ``HILL_LENGTH``: no kinks, slopes from -13.3 to +13.3 degrees (paper), height
+    HILL_LENGTH tan(13.3 deg) / 4.
+    """
     x, _ = _mesh(grid)
-    center = 3.0 + jax.random.uniform(key, (), minval=-0.4, maxval=0.4)
-    w = HILL_HALF_WIDTH
-    peak = w * math.tan(math.radians(max_slope_deg)) / 2.0
-    u = (x - center) / w
-    return jnp.where(jnp.abs(u) < 1.0, peak * (1.0 - u**2), 0.0).astype(jnp.float32)
+    start = HILL_START + jax.random.uniform(key, (), minval=0.0, maxval=START_SPREAD)
+    return hill_profile(x - start, max_slope_deg)
+
+
+def hill_profile(u, max_slope_deg: float = HILL_MAX_SLOPE_DEG):
+    """Hill height (m) at distance ``u`` (m) past its foot; 0 outside [0, HILL_LENGTH]."""
+    q = HILL_LENGTH / 4.0  # length of each quadratic piece
+    m = math.tan(math.radians(max_slope_deg))
+    a = jnp.clip(u, 0.0, HILL_LENGTH)
+    a = jnp.minimum(a, HILL_LENGTH - a)  # symmetric about the top
+    rising = m * a**2 / (2 * q)  # slope grows linearly to m at a = q
+    cresting = m * q / 2 + m * (a - q) - m * (a - q) ** 2 / (2 * q)  # slope falls back to 0 at the top
+    return jnp.where(a < q, rising, cresting).astype(jnp.float32)
+
+
+def hill_peak(max_slope_deg: float = HILL_MAX_SLOPE_DEG) -> float:
+    """Height (m) of the hill top."""
+    return HILL_LENGTH * math.tan(math.radians(max_slope_deg)) / 4.0
 
 
 def stairs(key: jax.Array, grid: TerrainGrid = DEFAULT_GRID) -> jax.Array:
-    """Stair heights (m), shape (nrow, ncol); the first riser is drawn in [0.6, 1.0] m."""
+    """Stair heights (m), shape (nrow, ncol); the first riser is drawn in [STAIR_START, +START_SPREAD] m."""
     x, _ = _mesh(grid)
-    start = 0.6 + jax.random.uniform(key, (), minval=0.0, maxval=0.4)
+    start = STAIR_START + jax.random.uniform(key, (), minval=0.0, maxval=START_SPREAD)
     k = jnp.floor((x - start) / STAIR_TREAD)  # tread index, 0 = first raised tread
     up = jnp.clip(k + 1, 0, STAIR_COUNT)
     down = jnp.clip(2 * STAIR_COUNT - k, 0, STAIR_COUNT)  # tread STAIR_COUNT is the landing
     steps = jnp.where(x < start, 0.0, jnp.minimum(up, down))
     return (steps * STAIR_RISER).astype(jnp.float32)
+
+
+def feature_end(name: str) -> float:
+    """Largest x (m) where terrain ``name``'s feature can end; past it the ground is flat again.
+
+    Hill and stairs: their latest start plus their length. Other terrains have no feature (nan).
+    """
+    if name == "hill":
+        return HILL_START + START_SPREAD + HILL_LENGTH
+    if name == "stairs":
+        return STAIR_START + START_SPREAD + STAIR_LENGTH
+    return math.nan
 
 
 def terrain_heights(key: jax.Array, code, grid: TerrainGrid = DEFAULT_GRID, rough_z_scale=ROUGH_Z_SCALE) -> jax.Array:
