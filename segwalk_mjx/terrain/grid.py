@@ -6,8 +6,8 @@ terrain is a batched ``hfield_data`` array and never recompiles (NOTES 3).
 Resolution and cost: cells are 0.025 m, so a 0.2 m stair tread spans 8 cells and a riser is
 one cell wide (the edge is resolved to 2.5 cm). MJX collides each sphere foot with the
 prisms of a sub-grid of ceil(2 r / cell) + 1 = 2 cells per axis, i.e. 8 prisms per foot and
-step, independent of the grid size; the grid size only costs memory: 261 x 121 float32 =
-126 KB per trial (2 GB for 16,384 trials).
+step, independent of the grid size; the grid size only costs memory: 441 x 241 float32 =
+425 KB per trial (0.9 GB for 2,048 trials).
 """
 
 from __future__ import annotations
@@ -22,8 +22,8 @@ class TerrainGrid:
     """Static heightfield geometry (m). Robot starts near x = 0 and walks toward +x."""
 
     x_min: float = -1.5
-    x_max: float = 7.5
-    y_half: float = 1.5
+    x_max: float = 9.5  # m, 60 s at 0.15 m/s from the start still ends on the grid
+    y_half: float = 3.0  # m, room for heading drift: 45 s trials drifted up to 1.4 m sideways
     cell: float = 0.025
     z_max: float = 0.5  # MuJoCo hfield elevation size: height = data * z_max, data in [0, 1]
     base: float = 0.1  # depth of the hfield's solid base below z = 0
