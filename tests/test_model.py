@@ -32,14 +32,76 @@ def test_model_compiles_for_n_segments(n):
     assert np.isfinite(d.qpos).all()
 
 
-def test_only_feet_collide_with_terrain():
+def test_feet_and_body_spheres_collide_with_terrain_only():
     m = build_model(RobotConfig(3))
     idx = ModelIndex.from_model(m, 3)
+    terrain_geom = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "terrain")
     colliding = {g for g in range(m.ngeom) if m.geom_contype[g] or m.geom_conaffinity[g]}
-    assert colliding == set(idx.foot_geom.ravel()) | {mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "terrain")}
-    feet = idx.foot_geom.ravel()
-    # feet never collide with each other: contype 0 on feet, conaffinity 0 on terrain
-    assert (m.geom_contype[feet] == 0).all() and (m.geom_type[feet] == mujoco.mjtGeom.mjGEOM_SPHERE).all()
+    belly = {mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"seg{i}_{s}_belly") for i in range(3) for s in "LR"}
+    assert colliding == set(idx.foot_geom.ravel()) | belly | {terrain_geom}
+    robot = sorted(colliding - {terrain_geom})
+    # Spheres only (box-heightfield contact is ~18x dearer), and they never collide with each other.
+    assert (m.geom_type[robot] == mujoco.mjtGeom.mjGEOM_SPHERE).all() and (m.geom_contype[robot] == 0).all()
+    assert m.geom_contype[terrain_geom] == 1 and m.geom_conaffinity[terrain_geom] == 0
+    no_body = build_model(RobotConfig(3, body_contact=False))
+    assert no_body.ngeom == m.ngeom - len(belly)
+
+
+def test_fallen_body_rests_on_the_ground():
+    """With the legs folded up the body lands on its spheres instead of sinking into the terrain."""
+    m = build_model(RobotConfig(3))
+    d = mujoco.MjData(m)
+    idx = ModelIndex.from_model(m, 3)
+    d.qpos[idx.roll_qpos] = 0.3  # feet up, above the body's underside
+    d.ctrl[idx.roll_act.ravel()] = 0.3
+    d.qpos[2] = 0.1
+    mujoco.mj_step(m, d, int(2.0 / m.opt.timestep))
+    underside = d.xpos[idx.seg_body][:, 2] + dims.ROLL_MOTOR_UNDERSIDE
+    assert underside.min() > -0.005, f"body sank {-underside.min():.3f} m into the ground"
+
+
+def test_leg_length_gives_the_paper_foot_clearance():
+    """Line 298: the 0.04 m riser is half the foot clearance; the committed L solves for it."""
+    assert dims.derive_leg_length() == pytest.approx(dims.LEG_LENGTH, abs=5e-4)
+    assert dims.swing_clearance() == pytest.approx(dims.FOOT_CLEARANCE, abs=2e-3)
+
+
+def test_swing_clearance_in_simulation():
+    """A tripod standing at the operating roll lifts its other legs to phi_up: the feet clear the
+    ground by about twice the stair riser (line 298), as the statics of ``swing_clearance`` say."""
+    m = build_model(RobotConfig(3))
+    d = mujoco.MjData(m)
+    idx = ModelIndex.from_model(m, 3)
+    stance = {(0, 0), (1, 1), (2, 0)}
+    for i in range(3):
+        for j in range(2):
+            roll = dims.OPERATING_STANCE_ROLL if (i, j) in stance else dims.TABLE1_PHI_UP
+            d.qpos[idx.roll_qpos[i, j]] = roll
+            d.ctrl[idx.roll_act[i, j]] = roll
+    d.qpos[2] = dims.unloaded_height(dims.OPERATING_STANCE_ROLL) + 0.002
+    mujoco.mj_step(m, d, int(2.0 / m.opt.timestep))
+    lifted = [idx.foot_geom[i, 1 - j] for i, j in sorted(stance)]
+    clearance = d.geom_xpos[lifted][:, 2] - dims.FOOT_RADIUS
+    assert clearance.min() == pytest.approx(dims.FOOT_CLEARANCE, abs=0.012), clearance
+
+
+def test_stance_margin_on_the_design_slope():
+    """Line 296: on the 13.3 degree hill the COM stays within the support polygon.
+
+    Worst case over a whole stance (yaw -psi_max..psi_max), both tripods, uphill and downhill,
+    rigid legs at the operating stance roll. The hexapod's margin is thin (about 1.2 cm); longer
+    robots stand on many more feet.
+    """
+    from segwalk_mjx.model.stability import stance_margin
+
+    hexapod = stance_margin(RobotConfig(3))
+    assert hexapod["margin_m"] >= 0.01, hexapod
+    assert hexapod["flat_margin_m"] > hexapod["margin_m"]
+    assert 0.10 < hexapod["com_height_m"] < 0.15
+    assert abs(hexapod["yaw_at_worst_rad"]) == pytest.approx(0.6)  # the stroke's ends are worst
+    assert stance_margin(RobotConfig(8))["margin_m"] > 3 * hexapod["margin_m"]
+    # A steeper slope than the paper's tips it: the check can fail.
+    assert stance_margin(RobotConfig(3), slope_deg=25.0)["margin_m"] < 0
 
 
 def test_bad_segment_count_is_rejected():

@@ -35,15 +35,23 @@ def test_different_keys_give_different_terrain(name):
     assert np.abs(np.asarray(a) - np.asarray(b)).max() > 1e-3
 
 
-def test_hill_slopes_span_plus_minus_13_3_degrees():
+def test_hill_is_smooth_climbs_and_descends_within_13_3_degrees():
     h = centre_row(terrain.hill(jax.random.key(3)))
-    slope_deg = np.degrees(np.arctan(np.diff(h) / GRID.cell))
+    slope = np.diff(h) / GRID.cell
+    slope_deg = np.degrees(np.arctan(slope))
     assert slope_deg.max() == pytest.approx(13.3, abs=0.3)
     assert slope_deg.min() == pytest.approx(-13.3, abs=0.3)
-    # quadratic: the slope changes linearly across the hill
-    inside = np.flatnonzero(h > 1e-3)[2:-2]  # away from the two kinks at the foot of the hill
-    curvature = h[inside - 1] - 2 * h[inside] + h[inside + 1]
-    assert np.allclose(curvature, curvature.mean(), atol=1e-5) and curvature.mean() < 0
+    # No kinks: the slope changes by at most one cell's share of its linear ramp, also at the feet.
+    ramp = math.tan(math.radians(13.3)) / (terrain.HILL_LENGTH / 4) * GRID.cell
+    assert np.abs(np.diff(slope)).max() <= 1.01 * ramp
+    # Quadratic pieces: the second difference is piecewise constant (+ramp, -ramp, -ramp, +ramp).
+    curvature = np.diff(slope) / ramp
+    assert np.isin(np.round(curvature[np.abs(curvature) > 0.5]), [-1.0, 1.0]).all()
+    # It climbs to its top and comes down again, within the grid and before ``feature_end``.
+    top = int(np.argmax(h))
+    assert h[top] == pytest.approx(terrain.hill_peak(), abs=1e-3) and h[0] == 0 and h[-1] == 0
+    xs = GRID.xs()
+    assert xs[np.flatnonzero(h > 1e-6)].max() <= terrain.feature_end("hill")
     assert (h >= 0).all() and np.asarray(terrain.hill(jax.random.key(3))).std(axis=0).max() < 1e-6  # uniform in y
 
 
