@@ -1,0 +1,50 @@
+"""Whole traversals on CPU: a few hexapods cross the smooth hill through the sweep engine.
+
+The hill (2.4 m foot to foot, +-13.3 degrees) starts 0.5-0.7 m ahead; a trial counts as
+``traversed`` when the body centroid ends past ``feature_end("hill")`` = 3.1 m. 45 s at the
+hexapod's 0.1 m/s on flat ground is enough to cross it. One compile of one shape (about 25 s)
+plus 4 trials x 22,500 steps.
+"""
+
+import os
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from segwalk_mjx.sweep.config import sweep_from_dict
+from segwalk_mjx.sweep.engine import Runtime, run_sweep
+from segwalk_mjx.terrain.generators import feature_end
+
+HILL_SWEEP = {
+    "sweep": {"name": "hill-cpu", "seed": 3, "trials": 4, "chunk_size": 4, "duration_s": 45.0},
+    "robot": {"segments": [3]},
+    "terrain": {"kinds": ["hill"]},
+    "metrics": {"calibration_trials": 4},
+    "output": {"timeseries_trials": 0},
+}
+
+
+@pytest.fixture(scope="module")
+def hill_table(tmp_path_factory):
+    os.environ.setdefault("JAX_PLATFORMS", "cpu")
+    out = tmp_path_factory.mktemp("hill") / "run"
+    run_sweep(sweep_from_dict(HILL_SWEEP), out, runtime=Runtime(device="cpu"), progress=False, log=lambda _: None)
+    return pd.read_parquet(out / "trials.parquet")
+
+
+def test_traversed_means_the_body_passed_the_feature(hill_table):
+    t = hill_table
+    assert {"traversed", "progress_m"} <= set(t.columns)
+    assert not t["diverged"].any()
+    # progress is centroid travel; a trial that started near x = 0.1 m and crossed ended past 3.1 m
+    crossed = t["traversed"].to_numpy(bool)
+    assert (t["progress_m"].to_numpy()[crossed] > feature_end("hill") - 0.2).all()
+    assert (t["progress_m"].to_numpy()[~crossed] < feature_end("hill")).all()
+
+
+def test_hexapods_cross_the_hill(hill_table):
+    t = hill_table
+    crossed = t["traversed"].to_numpy(bool) & ~t["fell"].to_numpy(bool)
+    assert crossed.sum() >= 2, t[["trial_id", "progress_m", "traversed", "fell"]].to_string()
+    assert np.nanmedian(t["speed_mps"]) > 0.05
