@@ -24,9 +24,10 @@ def errors_of(data=None, **kw) -> list[str]:
     return info.value.messages
 
 
-@pytest.mark.parametrize("name", ["quick", "paper", "table1"])
-def test_shipped_sweeps_validate(name):
-    sweep = load_sweep(SWEEPS / f"{name}.toml")
+@pytest.mark.parametrize("path", sorted(SWEEPS.glob("*.toml")), ids=lambda p: p.stem)
+def test_shipped_sweeps_validate(path):
+    name = path.stem
+    sweep = load_sweep(path)
     assert sweep.name == name
     assert sweep.n_trials == len(sweep.cases) * sweep.trials
     ids = np.concatenate([c.trial_ids for c in sweep.chunks()])
@@ -35,6 +36,11 @@ def test_shipped_sweeps_validate(name):
         assert sweep.n_trials <= 110_000
     if name == "paper":
         assert sweep.segments == [3, 8] and len(sweep.terrains) == 5 and sweep.trials == 1000
+        # whole traversals: hill and stairs run longer; no chunk is padded
+        assert {c.terrain: c.duration_s for c in sweep.cases} == {
+            "floating": 20.0, "flat": 20.0, "rough": 20.0, "hill": 45.0, "stairs": 70.0
+        }
+        assert all(len(c.trial_ids) == sweep.chunk_size for c in sweep.chunks())
     if name == "quick":
         assert sweep.segments == [3] and sweep.terrains == ["flat", "rough"] and sweep.trials == 8
 
@@ -124,6 +130,21 @@ def test_chunk_layout(trials, m, cs):
             assert len(set(block)) == 1  # a block that fits never straddles chunks
         if rest:
             assert min(rest) >= max(block)  # calibration is simulated no later than the rest
+
+
+def test_per_terrain_durations_group_chunks():
+    s = make({"sweep": {"trials": 3, "chunk_size": 8}, "terrain": {"kinds": ["flat", "hill", "stairs"],
+                                                                   "duration_s": {"hill": 6.0, "stairs": 6.0}}})
+    assert [c.duration_s for c in s.cases] == [4.0, 6.0, 6.0]
+    assert s.group_keys() == [(3, 4.0), (3, 6.0)]
+    for c in s.chunks():
+        assert {s.cases[k].duration_s for k in s.case_of(c.trial_ids)} == {c.duration_s}  # one length per chunk
+    assert s.sim_config(3, 6.0).duration == 6.0 and s.sim_config(3).duration == 4.0
+    assert s.env_steps() == 8 * 2000 + 8 * 3000  # a chunk of 4 s and one of 6 s, each padded to 8 trials
+    messages = errors_of({"terrain": {"duration_s": {"hill": 0.0, "lava": 5.0}}})
+    assert any("terrain.duration_s.hill=0 outside allowed range (0, 3600] s" in m for m in messages)
+    assert any("'lava' is not a terrain" in m for m in messages)
+    assert any("must be a table" in m for m in errors_of({"terrain": {"duration_s": 5.0}}))
 
 
 def test_summary_mentions_counts():
