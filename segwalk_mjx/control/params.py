@@ -117,9 +117,28 @@ def validate(params: ControllerParams) -> ControllerParams:
     return params
 
 
-def delay_steps(seconds, control_dt: float):
-    """Number of control steps a delay lasts: round(seconds / control_dt), as int32."""
-    return np.rint(np.asarray(seconds, dtype=np.float64) / control_dt).astype(np.int32)
+DELAY_QUANTA_PER_S = 100_000  # delays are counted in 10 us quanta before rounding to steps
+
+
+def _dt_quanta(control_dt: float) -> int:
+    quanta = round(control_dt * DELAY_QUANTA_PER_S)
+    if quanta < 1 or abs(control_dt * DELAY_QUANTA_PER_S - quanta) > 1e-6:
+        raise ValueError(f"control_dt={control_dt} s is not a positive multiple of 10 us")
+    return quanta
+
+
+def delay_steps(seconds, control_dt: float, xp=np):
+    """Number of control steps a delay lasts: seconds / control_dt rounded, ties up, as int32.
+
+    The one conversion of the engine (``xp=jax.numpy``, inside jit) and the reference (numpy).
+    The delay is taken as float32 (what the device holds) and rounded to whole 10 us quanta by
+    one float32 multiply (correctly rounded on every backend, so bit-identical in both); the
+    rest is integer arithmetic. Dividing in floats instead gives 5.4999 or 5.5 for 11 ms / 2 ms
+    depending on precision, i.e. different step counts on the two paths.
+    """
+    dt_quanta = _dt_quanta(control_dt)
+    quanta = xp.rint(xp.asarray(seconds, dtype=np.float32) * np.float32(DELAY_QUANTA_PER_S)).astype(np.int32)
+    return ((quanta + dt_quanta // 2) // dt_quanta).astype(np.int32)
 
 
 def stack(params_list: list[ControllerParams]) -> ControllerParams:

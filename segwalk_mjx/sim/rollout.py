@@ -27,7 +27,7 @@ from mujoco import mjx
 from segwalk_mjx.control import fsm
 from segwalk_mjx.control.initial import sample_initial_phases
 from segwalk_mjx.control.motor import ProfileState, profile_step
-from segwalk_mjx.control.params import ControllerParams
+from segwalk_mjx.control.params import ControllerParams, delay_steps
 from segwalk_mjx.model import dims
 from segwalk_mjx.model.builder import ModelIndex, RobotConfig, build_model
 from segwalk_mjx.terrain import generators as terrain
@@ -195,8 +195,7 @@ class Simulator:
     def _delays(self, params):
         """(rise, fall, head) delays in control steps, int32."""
         return tuple(
-            jnp.rint(t / self.cfg.control_dt).astype(jnp.int32)
-            for t in (params.t_rise, params.t_fall, params.head_sync_delay)
+            delay_steps(t, self.cfg.control_dt, jnp) for t in (params.t_rise, params.t_fall, params.head_sync_delay)
         )
 
     def _batched_model(self, heights, codes):
