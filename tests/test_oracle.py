@@ -16,7 +16,6 @@ every physics step. What agreement to expect was measured (16 trials, 3 segments
   flat, all 8 trials), period within 1.2%, lock time within 0.05 periods. Bounds: 10%, 3%, 0.25
   periods. Rough trials fall (also through the heightfield) in either path at random; those are
   left out of the statistics.
-
 - Replaying each path's own sensor record through the reference controller, step by step,
   reproduces its FSM codes over the whole trial. The only exception is a fall that goes on over a
   touch with force in (0, 0.5 N] (the record flags force > 0): 0-1 of about 200 falls per path
