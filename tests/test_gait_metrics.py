@@ -95,11 +95,14 @@ def test_lock_time_of_exponential_decay():
     short = time < (expected + 2.0) * period
     assert np.isnan(lock_time_periods(error[short], time[short], period, hold_periods=3))
     assert lock_time_periods(error[short], time[short], period, hold_periods=1) == pytest.approx(expected, abs=0.02)
-    # A late excursion above the threshold moves the lock after it.
-    bumped = error.copy()
+    # A late excursion longer than a tenth of a period moves the lock after it; a shorter one does not.
     late = np.searchsorted(time, 4.0)
-    bumped[late] = 1.0
-    assert lock_time_periods(bumped, time, period) == pytest.approx((time[late + 1]) / period, abs=1e-9)
+    blip, bumped = error.copy(), error.copy()
+    blip[late : late + 9] = 1.0  # 0.09 periods
+    bumped[late : late + 11] = 1.0  # 0.11 periods
+    assert lock_time_periods(blip, time, period) == pytest.approx(expected, abs=0.02)
+    assert lock_time_periods(bumped, time, period) == pytest.approx((time[late + 11]) / period, abs=1e-9)
+    assert lock_time_periods(bumped, time, period, max_fraction_above=0.25) == pytest.approx(expected, abs=0.02)
     # Never below: NaN; locked from the start: 0 and contraction not estimable.
     assert np.isnan(lock_time_periods(np.full_like(time, 1.0), time, period))
     assert lock_time_periods(np.full_like(time, 0.1), time, period) == 0.0

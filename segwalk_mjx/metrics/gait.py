@@ -27,6 +27,29 @@ Phase locking follows the paper: each segment's phase comes from a :class:`Phase
 its 7-D signal (:func:`segment_signals`); the even/odd phase difference is
 ``arg(sum_even e^{i phi} / sum_odd e^{i phi})`` and its error from the ideal anti-phase is
 ``|wrap(diff - pi)|``.
+
+Lock (:func:`lock_time_periods`) is judged a period at a time: locked from the first
+one-period window after which no one-period window spends more than 10% of its samples at or
+above the threshold (0.3 rad). It is tested on trials whose lock instant is known
+(``tests/test_lock.py``: synthetic phases seen through robot-like signals): our Phaser finds the
+truth's lock within 0.3 periods when started locked, held at 0.2 rad, held apart at 0.45 rad
+and converging with time constants of 0.8 and 1.7 periods; the crude phase (Hilbert phase of
+the yaw angle alone) never locks the 0.2 rad offset, its phase rippling past the threshold, and
+locks a slow convergence 0.3-0.5 periods late. The previous rule (every sample below the
+threshold to the end) let one sample decide: a 0.1 s stumble six periods in left even the
+truth "never locked". Why a crude phase can still look right on real trials: near exact
+anti-phase the yaw waveform's half-wave symmetry gives even and odd segments the same
+phase-dependent bias, which cancels in their difference, so estimators only part away from
+anti-phase (on 8 flat trials of the quick sweep's initial states both lock 8/8, medians 0.69
+and 0.95 periods, one trial apart by 1.4 periods).
+
+Steady error and its estimator sensitivity: ``steady_error_mean_rad`` is the Phaser's;
+``steady_error_hilbert_rad`` is the same statistic from the crude phase, a fit-free cross-check
+stored beside it. Measured on flat trials (3 segments, medians over trials): 0.014-0.016 rad
+with the default Phaser, 0.014-0.016 at Fourier order 4 or 10, 0.009 from the motor angles
+alone, 0.020-0.022 from the feet alone, 0.010-0.018 from the crude phase (single trials up to
+0.06). So read a flat steady error as "about 0.01-0.02 rad", not as a third digit; rough: 0.022-
+0.033 over the same estimators.
 """
 
 from __future__ import annotations
@@ -35,6 +58,7 @@ import warnings
 from collections.abc import Sequence
 
 import numpy as np
+import scipy.signal
 
 from segwalk_mjx.metrics.body_frame import body_frame, posture
 from segwalk_mjx.metrics.phaser import DEFAULT_ORDER, Phaser
@@ -51,6 +75,7 @@ SIGNAL_CHANNELS = (
 )
 
 DEFAULT_LOCK_THRESHOLD_RAD = 0.3
+DEFAULT_LOCK_MAX_FRACTION = 0.1  # share of each period the error may spend above the threshold
 DEFAULT_HOLD_PERIODS = 3.0
 DEFAULT_STEADY_PERIODS = 3.0
 DEFAULT_TRANSIENT_S = 2.0
@@ -73,6 +98,7 @@ SUMMARY_KEYS = (
     "lock_time_periods",
     "steady_error_mean_rad",
     "steady_error_std_rad",
+    "steady_error_hilbert_rad",
     "steady_phase_difference_rad",
     "neighbour_plv",
     "contraction_rate",
@@ -182,6 +208,29 @@ def phase_error(diff: np.ndarray) -> np.ndarray:
     return np.abs(_wrap(np.asarray(diff, dtype=np.float64) - np.pi))
 
 
+def hilbert_yaw_phases(yaw: np.ndarray) -> np.ndarray:
+    """A crude, fit-free phase of each segment: the Hilbert phase of its yaw angle alone.
+
+    The cross-check for the Phaser's steady-state error (:func:`summarize_batch`). The mean is
+    removed and the record padded by even reflection (half its length each side) against edge
+    effects; nothing else.
+
+    Args:
+        yaw: (..., T, N) rad.
+
+    Returns:
+        (..., N, T) unwrapped phase (rad).
+    """
+    y = np.moveaxis(np.asarray(yaw, dtype=np.float64), -2, -1)
+    y = np.where(np.isfinite(y), y, 0.0)
+    y = y - y.mean(axis=-1, keepdims=True)
+    samples = y.shape[-1]
+    pad = min(samples // 2, samples - 1)
+    padded = np.pad(y, [(0, 0)] * (y.ndim - 1) + [(pad, pad)], mode="reflect")
+    analytic = scipy.signal.hilbert(padded, axis=-1)[..., pad : pad + samples]
+    return np.unwrap(np.angle(analytic), axis=-1)
+
+
 def neighbour_plv(phases: np.ndarray) -> np.ndarray:
     """Phase-locking value of neighbouring segments, averaged over the N - 1 pairs.
 
@@ -229,39 +278,62 @@ def lock_time_periods(
     threshold: float = DEFAULT_LOCK_THRESHOLD_RAD,
     hold_periods: float = DEFAULT_HOLD_PERIODS,
     start_time: float = 0.0,
+    max_fraction_above: float = DEFAULT_LOCK_MAX_FRACTION,
 ) -> np.ndarray:
     """Time to phase lock, in gait periods.
 
-    The lock time is the first sample time after which the error stays below ``threshold`` up
-    to the end of the record, provided that the rest of the record lasts at least
-    ``hold_periods`` periods. It is measured from ``start_time`` (the trial's start, t = 0 for
-    the simulator's time axis, whose first sample is one sample interval later).
+    Judged a period at a time: the record is locked from the start of the first one-period
+    window after which every one-period window (to the end of the record) has at most
+    ``max_fraction_above`` of its samples at or above ``threshold``; the lock time is the first
+    sample below the threshold from there on, and the rest of the record must last at least
+    ``hold_periods`` periods. A brief excursion (a stumble, one bad estimate) does not undo a
+    lock; an error that stays above the threshold for part of every cycle (a within-cycle
+    ripple, or a sustained offset seen through a distorted phase estimate) does. Lock times are
+    measured from ``start_time`` (the trial's start, t = 0 for the simulator's time axis, whose
+    first sample is one sample interval later).
 
     Args:
-        error: (..., T) phase error (rad); NaN counts as not locked.
-        time: (T,) s.
+        error: (..., T) phase error (rad); NaN counts as above the threshold.
+        time: (T,) s, uniformly sampled.
         period: (...) gait period (s).
         threshold: lock threshold (rad).
-        hold_periods: the error must stay below the threshold for at least this many periods.
+        hold_periods: the record must last at least this many periods after the lock.
         start_time: time (s) the lock time is counted from.
+        max_fraction_above: share of a one-period window allowed at or above the threshold.
 
     Returns:
         (...) ``(t_lock - start_time) / period``; NaN if the record never locks (or the period
-        is not finite).
+        is not finite or longer than the record).
     """
     error = np.asarray(error, dtype=np.float64)
     time = np.asarray(time, dtype=np.float64)
-    period = np.asarray(period, dtype=np.float64)
-    below = error < threshold  # NaN -> False
-    # stays_below[t]: below at every sample from t to the end.
-    stays_below = np.flip(np.logical_and.accumulate(np.flip(below, axis=-1), axis=-1), axis=-1)
-    any_lock = stays_below[..., -1]
-    first = np.argmax(stays_below, axis=-1)
-    lock_time = time[first]
+    period = np.broadcast_to(np.asarray(period, dtype=np.float64), error.shape[:-1])
+    samples = error.shape[-1]
+    dt = (time[-1] - time[0]) / max(samples - 1, 1)
+    above = ~(error < threshold)  # NaN -> above
+    with np.errstate(invalid="ignore"):
+        width = np.where(np.isfinite(period) & (period > 0), np.rint(period / dt), 0).astype(np.int64)
+    width = np.where((width >= 1) & (width <= samples), width, 0)[..., None]  # (..., 1); 0: no lock
+    counts = np.concatenate([np.zeros(above.shape[:-1] + (1,)), np.cumsum(above, axis=-1)], axis=-1)
+    start = np.arange(samples)
+    end = start + width  # window [start, end)
+    full = (end <= samples) & (width > 0)
+    in_window = np.take_along_axis(counts, np.minimum(end, samples), axis=-1) - counts[..., :samples]
+    good = ~full | (in_window <= max_fraction_above * width)
+    # good_from[i]: every full window starting at i or later is good.
+    good_from = np.flip(np.logical_and.accumulate(np.flip(good, axis=-1), axis=-1), axis=-1)
+    # good_from is True on a suffix and full on a prefix: they meet iff a full window starts the
+    # final good run.
+    judged = np.any(good_from & full, axis=-1)
+    first_window = np.argmax(good_from & full, axis=-1)
+    below_after = ~above & (start >= first_window[..., None])
+    first_below = np.argmax(below_after, axis=-1)
+    lock_time = time[first_below]
     held = (time[-1] - lock_time) >= hold_periods * period
+    ok = judged & np.any(below_after, axis=-1) & held
     with np.errstate(invalid="ignore", divide="ignore"):
         periods = (lock_time - start_time) / period
-    return np.where(any_lock & held & np.isfinite(periods), periods, np.nan)
+    return np.where(ok & np.isfinite(periods), periods, np.nan)
 
 
 def _window_mask(time: np.ndarray, period: np.ndarray, last_periods: float) -> np.ndarray:
@@ -532,6 +604,8 @@ def summarize_batch(
         dict of (B,) arrays keyed by :data:`SUMMARY_KEYS`: ``speed_mps``,
         ``speed_body_lengths_per_period``, ``heading_drift_rad``, ``period_s``,
         ``lock_time_periods``, ``steady_error_mean_rad``, ``steady_error_std_rad``,
+        ``steady_error_hilbert_rad`` (the steady error of :func:`hilbert_yaw_phases`, the
+        estimator cross-check),
         ``steady_phase_difference_rad`` (circular mean of the even/odd difference over the
         steady window), ``neighbour_plv`` (:func:`neighbour_plv` after the transient),
         ``contraction_rate``, ``height_mean_m``, ``height_std_m``, ``pitch_mean_rad``,
@@ -611,6 +685,8 @@ def _summarize_chunk(
     period = np.median(gait_period(phases[..., steady], time[steady]), axis=-1)
     lock = lock_time_periods(error, time, period, lock_threshold_rad, hold_periods, start_time)
     steady_mean, steady_std = steady_state_error(error, time, period, steady_periods)
+    hilbert_error = phase_error(even_odd_phase_difference(hilbert_yaw_phases(obs["yaw"])))
+    steady_hilbert, _ = steady_state_error(hilbert_error, time, period, steady_periods)
     in_window = _window_mask(time, period, steady_periods)
     steady_phasor = np.sum(np.where(in_window, np.exp(1j * difference), 0.0), axis=-1)
     steady_difference = np.where(in_window.any(axis=-1), np.angle(steady_phasor), np.nan)
@@ -632,6 +708,7 @@ def _summarize_chunk(
         "lock_time_periods": lock,
         "steady_error_mean_rad": steady_mean,
         "steady_error_std_rad": steady_std,
+        "steady_error_hilbert_rad": steady_hilbert,
         "steady_phase_difference_rad": _wrap(steady_difference),
         "neighbour_plv": neighbour_plv(phases[..., steady]),
         "contraction_rate": contraction,

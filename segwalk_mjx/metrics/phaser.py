@@ -10,9 +10,10 @@ Algorithm (training, :meth:`Phaser.fit`, numpy on the host):
 1. Z-score each channel with a mean and a standard deviation pooled over all samples of all
    trials (plain std; constant channels are switched off).
 2. Per channel, the protophase is the angle of the analytic signal (Hilbert transform) of the
-   centred channel. Channels whose protophase decreases are flipped; channels whose mean winding
-   rate disagrees with the others (e.g. a channel dominated by its second harmonic, which winds
-   twice per cycle) are switched off, because their protophase is not a function of the phase.
+   locally centred channel (see "Transients" below). Channels whose protophase decreases are
+   flipped; channels whose mean winding rate disagrees with the others (e.g. a channel dominated
+   by its second harmonic, which winds twice per cycle) are switched off, because their
+   protophase is not a function of the phase.
 3. A Poincare section, the upward zero crossing of the first principal component of the
    z-scored channels (with hysteresis against noise), sets each channel's protophase offset so
    that all channels read about 0 at the section.
@@ -52,6 +53,19 @@ about two periods, even reflection (``numpy.pad`` mode ``reflect``) is used inst
 additionally drops ``trim_cycles`` (default 0.5) cycles at both ends of each trial from every
 fit. For a record whose rhythm changes (a transient), the continuation is only approximate and
 the first and last cycle carry larger errors.
+
+Transients and the local detrend (``detrend``, on by default): the Hilbert transform is not
+local; its kernel falls off as 1 / t, so a slow drift of a channel's mean in the first cycles (a
+leg settling into its stance roll, the body into its height after the drop) leaks into the
+quadrature of later cycles as a within-cycle phase ripple that decays over several cycles. On
+the 3-segment robot (flat; CPU reference runs from the quick sweep's 8 initial states) it made a 0.3-0.9 rad
+ripple in the even/odd phase error that decayed by about 0.7 per cycle while the controller's
+stroke onsets were already locked to one control step and every channel's waveform had
+settled; cutting the first 2.5 s off the record removed it, so it was the estimator's, not the
+gait's. Before the transform each row therefore has its one-period local mean removed (a window
+of the row's own period, kept whole at the ends): a periodic row is unchanged, a drifting mean
+never reaches the transform. That took the ripple to 0.04-0.1 rad, the lock of the two affected
+trials from 2.6 to 0.9 periods, and the median steady error from 0.027 to 0.016 rad.
 """
 
 from __future__ import annotations
@@ -167,7 +181,43 @@ def _pad_length(n: int, pad_fraction: float) -> int:
     return int(max(0, min(int(np.ceil(pad_fraction * n)), n - 1)))
 
 
-def _analytic_padded(z, active_index: np.ndarray, pad_fraction: float, xp=np):
+def _local_mean(z, periods, xp=np):
+    """Mean of each row over the one-period window centred on every sample.
+
+    Windows keep their full length at the record's ends (shifted inward), so a periodic row gives
+    its plain mean everywhere. Rows without a usable period get 0.
+
+    Args:
+        z: (M, D, T) signals.
+        periods: (M,) period in samples (NaN or out of range: no local mean).
+        xp: array module.
+
+    Returns:
+        (M, D, T) local means.
+    """
+    m, d, n = z.shape
+    period = periods[:, None]
+    ok = xp.isfinite(period) & (period >= 4.0) & (period <= n - 2.0)
+    width = xp.where(ok, period, 1.0)
+    # Sample j covers [j, j + 1); the window [lo, lo + width) is integrated exactly from the
+    # linearly interpolated cumulative sum.
+    lo = xp.clip(xp.arange(n, dtype=periods.dtype)[None, :] + 0.5 - width / 2.0, 0.0, n - width)
+    cumulative = xp.concatenate([xp.zeros((m, d, 1), dtype=z.dtype), xp.cumsum(z, axis=-1)], axis=-1)
+
+    def integral(position):  # (M, T) fractional positions in [0, n]
+        lower_f = xp.clip(xp.floor(position), 0.0, n - 1.0)
+        weight = (position - lower_f)[:, None, :]
+        lower = lower_f.astype(np.int32)
+        shape = (m, d, n)
+        below = xp.take_along_axis(cumulative, xp.broadcast_to(lower[:, None, :], shape), axis=-1)
+        above = xp.take_along_axis(cumulative, xp.broadcast_to(lower[:, None, :] + 1, shape), axis=-1)
+        return (1.0 - weight) * below + weight * above
+
+    mean = (integral(lo + width) - integral(lo)) / width[:, None, :]
+    return xp.where(ok[:, None, :], mean, 0.0)
+
+
+def _analytic_padded(z, active_index: np.ndarray, pad_fraction: float, xp=np, detrend: bool = False):
     """Analytic signal of each row, padded by periodic continuation to tame edge effects.
 
     Args:
@@ -175,15 +225,21 @@ def _analytic_padded(z, active_index: np.ndarray, pad_fraction: float, xp=np):
         active_index: (Da,) int channels used for the period estimate.
         pad_fraction: pad length at each end as a fraction of T.
         xp: array module.
+        detrend: first remove each row's one-period local mean (see the module docstring).
 
     Returns:
         (M, D, T) complex analytic signal.
     """
     m, d, n = z.shape
     pad = _pad_length(n, pad_fraction)
+    if pad == 0 and not detrend:
+        return _analytic_unpadded(z, xp)
+    periods = _row_periods(z, active_index, xp)
+    if detrend:
+        z = z - _local_mean(z, periods, xp)
     if pad == 0:
         return _analytic_unpadded(z, xp)
-    source = _pad_source_index(n, pad, _row_periods(z, active_index, xp), xp)  # (M, T + 2 pad)
+    source = _pad_source_index(n, pad, periods, xp)  # (M, T + 2 pad)
     lower_f = xp.floor(source)
     weight = (source - lower_f)[:, None, :]
     lower = lower_f.astype(np.int32)
@@ -354,7 +410,7 @@ def _evaluate(x, params: dict, xp=np):
     """Phase of (M, D, T) records from trained parameters (see :meth:`Phaser.phase_batch`)."""
     active = params["active"]
     z = _zscore(x, params["mean"], params["scale"], active, params["remove_row_mean"], xp)
-    analytic = _analytic_padded(z, np.nonzero(active)[0], params["pad_fraction"], xp)
+    analytic = _analytic_padded(z, np.nonzero(active)[0], params["pad_fraction"], xp, params["detrend"])
     units = _channel_units(analytic, params["flip"], params["channel_offset"], xp)
     features = _channel_features(analytic, units, params["channel_coefficients"], active, xp)
     combined = xp.einsum("k,mkt->mt", params["projector"], features)
@@ -405,6 +461,8 @@ class Phaser:
         order: Fourier order of the corrections.
         pad_fraction: pad length at each end of a record, fraction of its length.
         remove_row_mean: whether each evaluated row's own mean is removed after z-scoring.
+        detrend: whether each row's one-period local mean is removed before the Hilbert
+            transform (False in estimators saved before this option existed).
         samples_per_cycle: mean period of the training data in samples (informational).
     """
 
@@ -423,6 +481,7 @@ class Phaser:
     pad_fraction: float
     remove_row_mean: bool
     samples_per_cycle: float
+    detrend: bool = False
 
     def __getstate__(self) -> dict:
         # The compiled jax evaluator is a cache, not state: drop it so the Phaser pickles.
@@ -448,6 +507,7 @@ class Phaser:
         trim_cycles: float = DEFAULT_TRIM_CYCLES,
         pad_fraction: float = DEFAULT_PAD_FRACTION,
         remove_row_mean: bool = True,
+        detrend: bool = True,
         rate_tolerance: float = DEFAULT_RATE_TOLERANCE,
     ) -> Phaser:
         """Train a Phaser on one or more trials of the same oscillator.
@@ -463,6 +523,9 @@ class Phaser:
                 fraction of the record length.
             remove_row_mean: remove each record's own mean after z-scoring, so a record whose
                 mean drifted from the training data still winds around the origin.
+            detrend: remove each record's one-period local mean before the Hilbert transform,
+                so that a transient's slow drift does not leak into later cycles (module
+                docstring).
             rate_tolerance: channels whose winding rate differs from the median channel's by
                 more than this factor are switched off.
 
@@ -505,7 +568,7 @@ class Phaser:
 
         zs = [zscore(trial) for trial in trials]
         # 2. Per-channel protophases (analytic signal of the padded, centred channel).
-        analytics = [_analytic_padded(z[None], active_index(), pad_fraction)[0] for z in zs]
+        analytics = [_analytic_padded(z[None], active_index(), pad_fraction, np, detrend)[0] for z in zs]
         protophases = [_unwrapped_angle(a) for a in analytics]  # (D, T) each
         total_advance = sum(theta[:, -1] - theta[:, 0] for theta in protophases)
         total_samples = sum(theta.shape[1] - 1 for theta in protophases)
@@ -528,7 +591,7 @@ class Phaser:
             # Redo the transforms without the switched-off channels, exactly as evaluation will.
             active = active & consistent
             zs = [zscore(trial) for trial in trials]
-            analytics = [_analytic_padded(z[None], active_index(), pad_fraction)[0] for z in zs]
+            analytics = [_analytic_padded(z[None], active_index(), pad_fraction, np, detrend)[0] for z in zs]
             protophases = [_unwrapped_angle(a) for a in analytics]
 
         # Interior of each trial (edge cycles dropped from every fit).
@@ -625,6 +688,7 @@ class Phaser:
             order=int(order),
             pad_fraction=float(pad_fraction),
             remove_row_mean=bool(remove_row_mean),
+            detrend=bool(detrend),
             samples_per_cycle=float(samples_per_cycle),
         )
 
@@ -699,6 +763,7 @@ class Phaser:
             "final_offset": self.final_offset,
             "pad_fraction": self.pad_fraction,
             "remove_row_mean": self.remove_row_mean,
+            "detrend": self.detrend,
         }
 
     def _numpy_evaluator(self):
@@ -734,12 +799,14 @@ class Phaser:
         """Rebuild a Phaser from :meth:`to_dict` output (or an ``np.load`` of it)."""
         kwargs = {}
         for f in dataclasses.fields(cls):
+            if f.name == "detrend" and f.name not in values:
+                continue  # saved before the option existed: its default (False) is what ran
             value = np.asarray(values[f.name])
             if f.name in ("order",):
                 kwargs[f.name] = int(value)
             elif f.name in ("final_offset", "pad_fraction", "samples_per_cycle"):
                 kwargs[f.name] = float(value)
-            elif f.name == "remove_row_mean":
+            elif f.name in ("remove_row_mean", "detrend"):
                 kwargs[f.name] = bool(value)
             else:
                 kwargs[f.name] = value
