@@ -13,9 +13,11 @@ every physics step. What agreement to expect was measured (16 trials, 3 segments
   at every step (1-30 transitions per trial); from then on the paths are two chaotic
   realisations (CPU MuJoCo started 1e-7 away from itself drifts apart the same way, only later).
 - Gait statistics of trials that stay up: per-trial speed within 5.7% (MJX about 3% faster on
-  flat, all 8 trials), period within 1.2%, lock time within 0.05 periods. Bounds: 10%, 3%, 0.25
-  periods. Rough trials fall (also through the heightfield) in either path at random; those are
-  left out of the statistics.
+  flat, all 8 trials), period within 1.2%, flat lock time within 0.03 periods. Bounds: 10%, 3%,
+  0.25 periods. On rough ground both paths locked every trial that stayed up, but lock times
+  differed by up to 1.1 periods (the error hovers near the threshold there, and the paths are
+  different realisations by then): only "locked or not" is compared. Rough trials fall (also
+  through the heightfield) in either path at random; those are left out of the statistics.
 - Replaying each path's own sensor record through the reference controller, step by step,
   reproduces its FSM codes over the whole trial. The only exception is a fall that goes on over a
   touch with force in (0, 0.5 N] (the record flags force > 0): 0-1 of about 200 falls per path
@@ -199,9 +201,8 @@ def test_gait_statistics_match(oracle):
     assert (speed_err[up] < SPEED_RTOL).all(), speed_err
     assert (period_err[up] < PERIOD_RTOL).all(), period_err
     lm, lc = sm["lock_time_periods"], sc["lock_time_periods"]
-    both = up & np.isfinite(lm) & np.isfinite(lc)
-    assert (np.isfinite(lm) == np.isfinite(lc))[flat].all(), (lm, lc)
-    assert both[flat].all() and (np.abs(lm - lc)[both] < LOCK_ATOL).all(), (lm, lc)
+    assert (np.isfinite(lm) == np.isfinite(lc))[up].all(), (lm, lc)  # locked in one path iff in the other
+    assert np.isfinite(lm[flat]).all() and (np.abs(lm - lc)[flat] < LOCK_ATOL).all(), (lm, lc)
 
 
 def replay(obs, init, params, control_dt, index) -> dict:
