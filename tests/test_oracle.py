@@ -13,7 +13,7 @@ every physics step. What agreement to expect was measured (16 trials, 3 segments
   at every step (1-30 transitions per trial); from then on the paths are two chaotic
   realisations (CPU MuJoCo started 1e-7 away from itself drifts apart the same way, only later).
 - Gait statistics of trials that stay up: per-trial speed within 5.7% (MJX about 3% faster on
-  flat, all 8 trials), period within 1.2%, flat lock time within 0.03 periods. Bounds: 10%, 3%,
+  flat, all 8 trials), period within 1.2%, flat lock time within 0.05 periods. Bounds: 10%, 3%,
   0.25 periods. On rough ground both paths locked every trial that stayed up, but lock times
   differed by up to 1.1 periods (the error hovers near the threshold there, and the paths are
   different realisations by then): only "locked or not" is compared. Rough trials fall (also
