@@ -58,7 +58,6 @@ import warnings
 from collections.abc import Sequence
 
 import numpy as np
-import scipy.signal
 
 from segwalk_mjx.metrics.body_frame import body_frame, posture
 from segwalk_mjx.metrics.phaser import DEFAULT_ORDER, Phaser
@@ -227,7 +226,13 @@ def hilbert_yaw_phases(yaw: np.ndarray) -> np.ndarray:
     samples = y.shape[-1]
     pad = min(samples // 2, samples - 1)
     padded = np.pad(y, [(0, 0)] * (y.ndim - 1) + [(pad, pad)], mode="reflect")
-    analytic = scipy.signal.hilbert(padded, axis=-1)[..., pad : pad + samples]
+    n = padded.shape[-1]
+    gain = np.zeros(n)  # one-sided spectrum: the analytic signal
+    gain[0] = 1.0
+    gain[1 : (n + 1) // 2] = 2.0
+    if n % 2 == 0:
+        gain[n // 2] = 1.0
+    analytic = np.fft.ifft(np.fft.fft(padded, axis=-1) * gain, axis=-1)[..., pad : pad + samples]
     return np.unwrap(np.angle(analytic), axis=-1)
 
 
