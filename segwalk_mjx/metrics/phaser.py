@@ -58,14 +58,15 @@ Transients and the local detrend (``detrend``, on by default): the Hilbert trans
 local; its kernel falls off as 1 / t, so a slow drift of a channel's mean in the first cycles (a
 leg settling into its stance roll, the body into its height after the drop) leaks into the
 quadrature of later cycles as a within-cycle phase ripple that decays over several cycles. On
-the 3-segment robot (flat; CPU reference runs from the quick sweep's 8 initial states) it made a 0.3-0.9 rad
-ripple in the even/odd phase error that decayed by about 0.7 per cycle while the controller's
-stroke onsets were already locked to one control step and every channel's waveform had
-settled; cutting the first 2.5 s off the record removed it, so it was the estimator's, not the
-gait's. Before the transform each row therefore has its one-period local mean removed (a window
-of the row's own period, kept whole at the ends): a periodic row is unchanged, a drifting mean
-never reaches the transform. That took the ripple to 0.04-0.1 rad, the lock of the two affected
-trials from 2.6 to 0.9 periods, and the median steady error from 0.027 to 0.016 rad.
+the 3-segment robot (flat; CPU reference runs from the quick sweep's 8 initial states) it made
+a 0.3-0.9 rad ripple in the even/odd phase error, decaying by about 0.7 per cycle, while the
+controller's stroke onsets were already locked to one control step and every channel's
+waveform had settled; cutting the first 2.5 s off the record removed it, so it was the
+estimator's, not the gait's. Before the transform each row therefore has its one-period local
+mean removed (a window of the row's own period, kept whole at the ends): a periodic row is
+unchanged, a drifting mean never reaches the transform. That took the ripple to 0.04-0.1 rad,
+the lock of the two affected trials from 2.6 to 0.9 periods (same lock rule), and the median
+steady error from 0.021 to 0.016 rad.
 """
 
 from __future__ import annotations
