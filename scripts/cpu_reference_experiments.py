@@ -38,8 +38,9 @@ def run_trials(cfg: SimConfig, terrain: str, n_trials: int, params: ControllerPa
     gravity = 0.0 if terrain == "floating" else -dims.GRAVITY
     obs = []
     for b in range(n_trials):
-        fsm_codes = tuple(np.asarray(x[b]) for x in (st.ctrl.yaw_code, st.ctrl.yaw_steps, st.ctrl.leg_code,
-                                                     st.ctrl.stance_target))
+        fsm_codes = tuple(
+            np.asarray(x[b]) for x in (st.ctrl.yaw_code, st.ctrl.yaw_steps, st.ctrl.leg_code, st.ctrl.stance_target)
+        )
         obs.append(runner.run(np.asarray(st.data.qpos[b], np.float64), fsm_codes, params, heights[b], gravity))
     batch = {k: np.stack([o[k] for o in obs]) for k in obs[0] if k not in ("time", "diverged")}
     batch["time"] = obs[0]["time"]
@@ -64,8 +65,10 @@ def head_delay(args):
     cfg = SimConfig(robot=RobotConfig(args.segments), duration=15.0)
     for delay in (0.0, 0.1, 0.2):
         b = run_trials(cfg, "flat", args.trials, ControllerParams(head_sync_delay=delay))
-        print(f"head_sync_delay {delay:.1f} s: neighbour yaw corr {neighbour_yaw_correlation(b).round(2)} "
-              f"|heading change| {heading_change(b).round(2)} rad")
+        print(
+            f"head_sync_delay {delay:.1f} s: neighbour yaw corr {neighbour_yaw_correlation(b).round(2)} "
+            f"|heading change| {heading_change(b).round(2)} rad"
+        )
 
 
 def iterations(args):
@@ -75,14 +78,17 @@ def iterations(args):
         b = run_trials(SimConfig(robot=robot, duration=20.0), "flat", args.trials, ControllerParams())
         if phaser is None:
             phaser = fit_phaser_from_obs([b], transient_s=2.0)
-        s = summarize_batch(b, phaser, nominal_height=dims.unloaded_height(-0.8),
-                            body_length=args.segments * dims.SEGMENT_SPACING)
+        s = summarize_batch(
+            b, phaser, nominal_height=dims.unloaded_height(-0.8), body_length=args.segments * dims.SEGMENT_SPACING
+        )
 
         def med(k, s=s):
             return f"{np.nanmedian(s[k]):.3f}"
 
-        print(f"iterations {it} / ls {ls}: speed {med('speed_mps')} m/s, period {med('period_s')} s, "
-              f"steady error {med('steady_error_mean_rad')} rad, fell {int(s['fell'].sum())}/{args.trials}")
+        print(
+            f"iterations {it} / ls {ls}: speed {med('speed_mps')} m/s, period {med('period_s')} s, "
+            f"steady error {med('steady_error_mean_rad')} rad, fell {int(s['fell'].sum())}/{args.trials}"
+        )
 
 
 def roughness(args):
@@ -92,11 +98,14 @@ def roughness(args):
         b = run_trials(cfg, "rough", args.trials, ControllerParams(rough_z_scale=z))
         if phaser is None:
             phaser = fit_phaser_from_obs([b], transient_s=2.0)
-        s = summarize_batch(b, phaser, nominal_height=dims.unloaded_height(-0.8),
-                            body_length=args.segments * dims.SEGMENT_SPACING)
-        print(f"rough_z_scale {z:.2f} m: fell {int(s['fell'].sum())}/{args.trials}, locked "
-              f"{int(np.isfinite(s['lock_time_periods']).sum())}/{args.trials}, "
-              f"median speed {np.nanmedian(s['speed_mps']):.3f} m/s")
+        s = summarize_batch(
+            b, phaser, nominal_height=dims.unloaded_height(-0.8), body_length=args.segments * dims.SEGMENT_SPACING
+        )
+        print(
+            f"rough_z_scale {z:.2f} m: fell {int(s['fell'].sum())}/{args.trials}, locked "
+            f"{int(np.isfinite(s['lock_time_periods']).sum())}/{args.trials}, "
+            f"median speed {np.nanmedian(s['speed_mps']):.3f} m/s"
+        )
 
 
 def main():

@@ -21,8 +21,24 @@ def test_render_writes_a_playable_video(tmp_path):
     import imageio.v2 as imageio
 
     out = tmp_path / "walk.mp4"
-    cmd = [sys.executable, "-m", "segwalk_mjx.cli", "render", "--segments", "2", "--terrain", "stairs",
-           "--seconds", "2", "--width", "160", "--height", "120", "--out", str(out)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "segwalk_mjx.cli",
+        "render",
+        "--segments",
+        "2",
+        "--terrain",
+        "stairs",
+        "--seconds",
+        "2",
+        "--width",
+        "160",
+        "--height",
+        "120",
+        "--out",
+        str(out),
+    ]
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stderr[-2000:]
     assert out.stat().st_size > 5_000
@@ -33,6 +49,10 @@ def test_render_writes_a_playable_video(tmp_path):
 
 
 def test_render_rejects_bad_output_name(tmp_path):
-    res = subprocess.run([sys.executable, "-m", "segwalk_mjx.cli", "render", "--out", str(tmp_path / "x.avi")],
-                         capture_output=True, text=True, timeout=120)
+    res = subprocess.run(
+        [sys.executable, "-m", "segwalk_mjx.cli", "render", "--out", str(tmp_path / "x.avi")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert res.returncode == 2 and "--out" in res.stderr and ".mp4 or .gif" in res.stderr

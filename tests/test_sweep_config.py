@@ -38,7 +38,11 @@ def test_shipped_sweeps_validate(path):
         assert sweep.segments == [3, 8] and len(sweep.terrains) == 5 and sweep.trials == 1000
         # whole traversals: hill and stairs run longer; no chunk is padded
         assert {c.terrain: c.duration_s for c in sweep.cases} == {
-            "floating": 20.0, "flat": 20.0, "rough": 20.0, "hill": 45.0, "stairs": 70.0
+            "floating": 20.0,
+            "flat": 20.0,
+            "rough": 20.0,
+            "hill": 45.0,
+            "stairs": 70.0,
         }
         assert all(len(c.trial_ids) == sweep.chunk_size for c in sweep.chunks())
     if name == "quick":
@@ -133,8 +137,12 @@ def test_chunk_layout(trials, m, cs):
 
 
 def test_per_terrain_durations_group_chunks():
-    s = make({"sweep": {"trials": 3, "chunk_size": 8}, "terrain": {"kinds": ["flat", "hill", "stairs"],
-                                                                   "duration_s": {"hill": 6.0, "stairs": 6.0}}})
+    s = make(
+        {
+            "sweep": {"trials": 3, "chunk_size": 8},
+            "terrain": {"kinds": ["flat", "hill", "stairs"], "duration_s": {"hill": 6.0, "stairs": 6.0}},
+        }
+    )
     assert [c.duration_s for c in s.cases] == [4.0, 6.0, 6.0]
     assert s.group_keys() == [(3, 4.0), (3, 6.0)]
     for c in s.chunks():

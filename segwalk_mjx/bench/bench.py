@@ -216,8 +216,15 @@ def bench_cpu_reference(robot: RobotConfig, terrain: str, s: BenchSettings) -> d
         wall = time.perf_counter() - t0
     steps = sum(r[0] for r in res)
     stepping = sum(r[1] for r in res)
-    return dict(row="d_cpu_reference_fsm", batch=len(jobs), processes=nproc, steps_per_s=nproc * steps / stepping,
-                steps_per_s_wall=steps / wall, wall_s=wall, diverged=sum(not r[2] for r in res))
+    return dict(
+        row="d_cpu_reference_fsm",
+        batch=len(jobs),
+        processes=nproc,
+        steps_per_s=nproc * steps / stepping,
+        steps_per_s_wall=steps / wall,
+        wall_s=wall,
+        diverged=sum(not r[2] for r in res),
+    )
 
 
 _COMPILE_PROBE = """
@@ -246,8 +253,12 @@ def bench_compile_cache(n_segments: int) -> dict:
     times = []
     with tempfile.TemporaryDirectory() as cache:
         for _ in range(2):
-            res = subprocess.run([sys.executable, "-c", _COMPILE_PROBE, str(n_segments), cache],
-                                 capture_output=True, text=True, check=True)
+            res = subprocess.run(
+                [sys.executable, "-c", _COMPILE_PROBE, str(n_segments), cache],
+                capture_output=True,
+                text=True,
+                check=True,
+            )
             line = [ln for ln in res.stdout.splitlines() if ln.startswith("FIRST_CALL_S")][-1]
             times.append(float(line.split()[1]))
     return dict(n_segments=n_segments, cold_first_call_s=times[0], warm_cache_first_call_s=times[1])
@@ -294,8 +305,10 @@ def run_bench(s: BenchSettings, out_path: str | None = None, log=print) -> dict:
     if s.compile_cache:
         record["compile_cache"] = [bench_compile_cache(n) for n in s.segments]
         for c in record["compile_cache"]:
-            log(f"N={c['n_segments']} first rollout call: cold {c['cold_first_call_s']:.1f} s, "
-                f"warm persistent cache {c['warm_cache_first_call_s']:.1f} s")
+            log(
+                f"N={c['n_segments']} first rollout call: cold {c['cold_first_call_s']:.1f} s, "
+                f"warm persistent cache {c['warm_cache_first_call_s']:.1f} s"
+            )
     _ratios(record)
     log(table(record))
     if out_path:

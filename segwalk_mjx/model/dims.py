@@ -217,7 +217,9 @@ def swing_clearance(leg_length: float = LEG_LENGTH, servo_kp: float = DEFAULT_KP
     below its axis.
     """
     k = derive_flex_stiffness(servo_kp, leg_length)
-    axis = unloaded_height(OPERATING_STANCE_ROLL, leg_length) - tripod_sag(k, servo_kp, OPERATING_STANCE_ROLL, leg_length)
+    axis = unloaded_height(OPERATING_STANCE_ROLL, leg_length) - tripod_sag(
+        k, servo_kp, OPERATING_STANCE_ROLL, leg_length
+    )
     return axis - (leg_length * math.sin(-TABLE1_PHI_UP) + FOOT_RADIUS)
 
 

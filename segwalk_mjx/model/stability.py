@@ -52,7 +52,7 @@ def _convex_hull(points: np.ndarray) -> np.ndarray:
 
 
 def stance_margin(
-    cfg: RobotConfig = RobotConfig(3),
+    cfg: RobotConfig | None = None,
     slope_deg: float = dims.DESIGN_SLOPE_DEG,
     psi_max: float = 0.6,
     stance_roll: float = dims.OPERATING_STANCE_ROLL,
@@ -61,9 +61,12 @@ def stance_margin(
 ) -> dict:
     """Worst static stance margin (m) over a whole stance, both tripods, uphill and downhill.
 
+    ``cfg`` defaults to the hexapod, ``RobotConfig(3)``.
+
     Returns dict: ``margin_m`` (worst), ``flat_margin_m`` (worst on level ground),
     ``com_height_m`` (H above the feet), ``yaw_at_worst_rad``.
     """
+    cfg = cfg or RobotConfig(3)
     m = build_model(cfg)
     d = mujoco.MjData(m)
     idx = ModelIndex.from_model(m, cfg.n_segments)
