@@ -3,10 +3,13 @@
 Layout: ``jit(scan over samples(scan over steps(vmap over trials(step))))``. The trial axis is
 inside the time loop because on CPU the other nesting is pathologically slow (NOTES 3); on GPU
 both run alike. Per trial the model differs only in batched array fields (terrain heights,
-gravity), so one compile serves every terrain and every parameter value.
+gravity), so one compile serves every terrain and every parameter value. On CPU a batch runs as
+sub-batches of ``batch_block`` trials through one program compiled for that size
+(``auto_batch_block``); on GPU the whole batch is one program.
 
 Randomness: ``trial_key = fold_in(root_key, trial_id)``; streams of a trial key: 0 terrain,
-1 initial phases, 2 initial pose. Results never depend on chunking.
+1 initial phases, 2 initial pose. With ``batch_block`` > 0 (CPU) a trial's result is bit-identical
+whatever batch it runs in; with 0 (GPU) it may differ in the last bits (README, "Reproducibility").
 
 Divergence: after every physics step a trial whose qpos/qvel is not finite or whose speed exceeds
 ``SimConfig.max_speed`` is frozen at its last good state and flagged; the batch goes on.
@@ -16,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+from types import SimpleNamespace
 from typing import NamedTuple
 
 import jax
@@ -33,6 +37,24 @@ from segwalk_mjx.model.builder import ModelIndex, RobotConfig, build_model
 from segwalk_mjx.terrain import generators as terrain
 
 STREAM_TERRAIN, STREAM_PHASE, STREAM_POSE = 0, 1, 2
+CPU_BATCH_BLOCK = 8  # trials per vmapped sub-batch on CPU (see auto_batch_block)
+# jaxlib 0.10-0.11 splits a batched CPU LAPACK call over the intra-op thread pool once batch x
+# flops reaches this, and the calling pool thread then blocks until the pieces are done.
+LAPACK_PARALLEL_WORK = 200_000
+
+
+def auto_batch_block(platform: str, nv: int) -> int:
+    """Trials per vmapped sub-batch of a rollout on ``platform``; 0: the whole batch at once.
+
+    CPU: every trial is computed by one compiled program of a fixed batch size, so its result
+    does not depend on the chunk size (XLA:CPU compiles some ops differently at other batch
+    sizes), and that size keeps every batched Cholesky (nv x nv, ~nv^3/3 flops) below
+    ``LAPACK_PARALLEL_WORK``: two such calls split over a two-thread pool wait for pieces that
+    no free thread can run, and the rollout hangs (README, "Reproducibility").
+    """
+    if platform != "cpu":
+        return 0
+    return int(min(CPU_BATCH_BLOCK, max(1, (LAPACK_PARALLEL_WORK - 1) // max(1, nv**3 // 3))))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -107,10 +129,15 @@ class Observation(NamedTuple):
 class Simulator:
     """Compiles the rollout of one robot shape once; call ``rollout`` with any batch of trials."""
 
-    def __init__(self, cfg: SimConfig = SimConfig()):
+    def __init__(self, cfg: SimConfig = SimConfig(), batch_block: int | None = None):
         self.cfg = cfg
         self.mj_model: mujoco.MjModel = build_model(cfg.robot)
         self.index = ModelIndex.from_model(self.mj_model, cfg.robot.n_segments)
+        if batch_block is None:
+            batch_block = auto_batch_block(jax.default_backend(), self.mj_model.nv)
+        if batch_block < 0:
+            raise ValueError(f"batch_block={batch_block} must be >= 0 (0: the whole batch at once)")
+        self.batch_block = int(batch_block)  # trials per vmapped sub-batch, 0: the whole batch
         self.mx = mjx.put_model(self.mj_model)
         self._data0 = mjx.make_data(self.mx)
         self._batched_axes = jax.tree_util.tree_map(lambda _: None, self.mx).tree_replace(
@@ -133,6 +160,7 @@ class Simulator:
                 every trial computes what it computes alone, up to float32 round-off (the
                 per-device batch compiles differently). For bit-identical results across device
                 counts give each device whole chunks instead (``launch(..., device=d)``).
+                With ``batch_block`` > 0 and at most one device, the batch runs in sub-batches.
         Returns:
             dict of numpy arrays: every Observation field with leading axes (B, T), plus
             ``time`` (T,) s, ``diverged`` (B,) bool, ``diverged_step`` (B,) int32.
@@ -144,6 +172,9 @@ class Simulator:
         b = len(terrain_codes)
         if nan_mask is None:
             nan_mask = np.zeros(b, bool)
+        block = self.batch_block
+        if block and (devices is None or len(devices) == 1):
+            return self._launch_blocks(trial_keys, params, terrain_codes, nan_mask, devices)
         params = ControllerParams(*[jnp.asarray(np.broadcast_to(v, (b,)), jnp.float32) for v in params])
         args = (trial_keys, params, jnp.asarray(terrain_codes, jnp.int32), jnp.asarray(nan_mask))
         if devices is not None and len(devices) > 1:
@@ -152,8 +183,28 @@ class Simulator:
             args = jax.device_put(args, devices[0])
         return self._rollout(*args)
 
+    def _launch_blocks(self, trial_keys, params, terrain_codes, nan_mask, devices):
+        """One compiled rollout of ``batch_block`` trials, dispatched once per sub-batch (the last
+        padded by repeating its last trial): a trial is computed by the same program whatever
+        the batch it came in, and any batch size reuses that one compilation."""
+        b, block = len(terrain_codes), self.batch_block
+        take = np.minimum(np.arange(-(-b // block) * block), b - 1).reshape(-1, block)
+        key_data = np.asarray(jax.random.key_data(trial_keys))
+        impl = jax.random.key_impl(trial_keys)
+        params = [np.asarray(np.broadcast_to(v, (b,)), np.float32) for v in params]
+        codes, mask = np.asarray(terrain_codes, np.int32), np.asarray(nan_mask, bool)
+        device = devices[0] if devices else None
+        parts = []
+        for idx in take:
+            args = (key_data[idx], ControllerParams(*[v[idx] for v in params]), codes[idx], mask[idx])
+            args = jax.device_put(args, device)
+            parts.append(self._rollout(jax.random.wrap_key_data(args[0], impl=impl), *args[1:]))
+        return _Blocks(parts, b)
+
     def collect(self, launched) -> dict:
         """Numpy results of a ``launch``ed rollout (blocks until it is done)."""
+        if isinstance(launched, _Blocks):
+            launched = launched.join()
         obs, final = launched
         out = {k: np.asarray(v) for k, v in obs._asdict().items() if v is not None}
         out["time"] = (np.arange(self.cfg.n_samples) + 1) * self.cfg.sample_dt
@@ -306,6 +357,24 @@ class Simulator:
         st, obs = jax.lax.scan(sample, st, jnp.arange(cfg.n_samples))
         obs = jax.tree_util.tree_map(lambda x: jnp.swapaxes(x, 0, 1), obs)
         return obs, st
+
+
+class _Blocks(NamedTuple):
+    """Rollouts of the sub-batches of one launch, in order; ``join`` waits for them."""
+
+    parts: list
+    size: int  # real trials (the rest of the last sub-batch is padding)
+
+    def join(self):
+        def cat(arrays):
+            return None if arrays[0] is None else np.concatenate([np.asarray(a) for a in arrays])[: self.size]
+
+        obs = Observation(*[cat(field) for field in zip(*[o for o, _ in self.parts], strict=True)])
+        finals = [f for _, f in self.parts]
+        final = SimpleNamespace(
+            diverged=cat([f.diverged for f in finals]), diverged_step=cat([f.diverged_step for f in finals])
+        )
+        return obs, final
 
 
 def shard_trials(tree, devices):

@@ -162,14 +162,42 @@ def configure_runtime(rt: Runtime, log=None) -> dict:
     return info
 
 
-def get_simulator(cfg):
-    """The process-wide Simulator of ``cfg`` (compiled once per shape)."""
+def get_simulator(cfg, batch_block: int | None = None):
+    """The process-wide Simulator of ``cfg`` (compiled once per shape and sub-batch size)."""
     from segwalk_mjx.sim.rollout import Simulator
 
-    sim = _SIMULATORS.get(cfg)
+    sim = _SIMULATORS.get((cfg, batch_block))
     if sim is None:
-        sim = _SIMULATORS[cfg] = Simulator(cfg)
+        sim = _SIMULATORS[(cfg, batch_block)] = Simulator(cfg, batch_block=batch_block)
     return sim
+
+
+def batch_blocks(sweep: Sweep, platform: str | None, keep: dict | None = None) -> dict:
+    """Trials per sub-batch for each segment count of ``sweep`` on ``platform`` (manifest keys
+    are strings); values in ``keep`` (an earlier session's) win."""
+    from segwalk_mjx.model.builder import build_model
+    from segwalk_mjx.sim.rollout import auto_batch_block
+
+    out = {}
+    for n in sweep.groups():
+        kept = (keep or {}).get(str(n))
+        nv = build_model(sweep.sim_config(n).robot).nv
+        out[str(n)] = int(kept) if kept is not None else auto_batch_block(platform or "cpu", nv)
+    return out
+
+
+def results_depend_on(info: dict, versions: dict) -> dict:
+    """What a trial's numbers depend on besides (seed, trial_id, parameters), for the manifest."""
+    blocks = info.get("batch_block") or {}
+    return {
+        "platform": info.get("platform"),
+        "device_kind": info.get("device_kind"),
+        "xla_flags": info.get("xla_flags"),
+        "batch_block": blocks,
+        "versions": {k: versions.get(k) for k in ("jax", "jaxlib", "mujoco", "mujoco-mjx")},
+        # Sub-batches of a fixed size: bit-identical at any chunk size and batch position.
+        "chunk_size_independent": bool(blocks) and all(int(b) > 0 for b in blocks.values()),
+    }
 
 
 # ---------------------------------------------------------------------------------------------
@@ -285,6 +313,8 @@ class _Run:
         )
         self.nominal_height = dims.unloaded_height(NOMINAL_ROLL)
         self.devices = None  # shard chunks over these (None: one device)
+        # Trials per sub-batch by segment count, as recorded for this session (see batch_blocks).
+        self.batch_block = (manifest["sessions"][-1].get("batch_block") if manifest.get("sessions") else None) or {}
         n_dev = int(manifest["sessions"][-1].get("devices_used") or 1) if manifest.get("sessions") else 1
         if n_dev > 1:
             import jax
@@ -500,7 +530,7 @@ class _Run:
     # ---- groups ------------------------------------------------------------------------------
     def run_group(self, n_segments: int, pending: list[Chunk]):
         sweep = self.sweep
-        sim = get_simulator(sweep.sim_config(n_segments))
+        sim = get_simulator(sweep.sim_config(n_segments), self.batch_block.get(str(n_segments)))
         m = sweep.calibration_count
         pending_ids = set(int(t) for c in pending for t in c.trial_ids)
         case_ids = sorted(set(int(c) for ch in pending for c in sweep.case_of(ch.trial_ids)))
@@ -722,6 +752,7 @@ def run_sweep(
     store = prepared
     runtime = runtime or Runtime()
     info = configure_runtime(runtime, log=log)  # before creating anything: a missing GPU leaves no trace
+    info["batch_block"] = batch_blocks(sweep, info.get("platform"))
     store.create()
     store.lock()
     try:
@@ -773,10 +804,11 @@ def start_results_dir(
         "start_time": now_iso(),
         "argv": list(argv or sys.argv),
         "status": "running",
-        "runtime": {"deterministic_cpu": deterministic_cpu},
+        "runtime": {"deterministic_cpu": deterministic_cpu, "batch_block": info.get("batch_block")},
         "testing": {"nan_trial_ids": sorted(int(i) for i in nan_trial_ids)},
         "sessions": [_new_session(argv, info)],
     }
+    manifest["results_depend_on"] = results_depend_on(info, manifest["versions"])
     if sweep_text is not None:
         atomic_write_bytes(store.sweep_copy, sweep_text.encode())
     store.write_manifest(manifest)
@@ -848,6 +880,19 @@ def resume_sweep(
     try:
         runtime = runtime or Runtime(deterministic_cpu=manifest.get("runtime", {}).get("deterministic_cpu", True))
         info = configure_runtime(runtime, log=log)
+        # Keep the sub-batch sizes the run started with, unless the platform changed.
+        same_platform = (manifest.get("device") or {}).get("platform") == info.get("platform")
+        kept = (manifest.get("runtime") or {}).get("batch_block") if same_platform else None
+        info["batch_block"] = batch_blocks(sweep, info.get("platform"), kept)
+        before = manifest.get("results_depend_on")
+        now = results_depend_on(info, package_versions())
+        if before is not None and now != before:
+            changed = ", ".join(k for k in now if now.get(k) != before.get(k))
+            log(
+                f"warning: this session differs from the run's first in {changed}; trials simulated now may "
+                "differ in the last bits from a run without interruption (recorded in the manifest's sessions)"
+            )
+        info["results_depend_on"] = now
         store.repair_ledger()
         _clean_temp_files(store)
         for d in (store.chunks_dir, store.phasers_dir, store.timeseries_dir):
