@@ -459,7 +459,9 @@ def _header(results: Results) -> str:
         f"| trials in table | {len(df)} of {counts.get('trials', '?')} ({cases} cases) |",
         f"| segments | {segments} |",
         f"| terrains | {terrains} |",
-        f"| duration per trial | {_fmt(s.get('duration_s', math.nan))} s |",
+        f"| duration per trial | {_fmt(s.get('duration_s', math.nan))} s"
+        + "".join(f", {k} {_fmt(v)} s" for k, v in ((sweep.get("terrain") or {}).get("duration_s") or {}).items())
+        + " |",
         f"| seed | {m.get('seed', s.get('seed', '?'))} |",
         f"| device | {device_text} |",
         f"| run time | {run_time} |",
@@ -710,8 +712,8 @@ def _success_section(results: Results, figdir: Path) -> str:
     ]
     overall = F.success_mask(df)
     caption = (
-        f"Fig. 3b. Success rate (phase-locked, did not fall, did not diverge) per terrain and robot length with 95% "
-        f"Wilson intervals (bars); hollow circles: share that did not fall or diverge. Overall "
+        f"Fig. 3b. Success rate (phase-locked, did not fall, did not diverge, traversed) per terrain and robot "
+        f"length with 95% Wilson intervals (bars); hollow circles: share that did not fall or diverge. Overall "
         f"{int(overall.sum())}/{len(df)} trials succeeded."
     )
     md = _md_table(
@@ -809,8 +811,8 @@ def write_report(results_dir: str | Path) -> Path:
     methods = (
         "Methods: phases from the case's Phaser on the paper's 7-D per-segment signal; Figs. 1-2 use per (robot "
         "length, terrain) the case closest to the Table I defaults; diverged trials are left out of traces and "
-        "distributions but counted in every table; success = locked and not fell and not diverged, with 95% Wilson "
-        "intervals."
+        "distributions but counted in every table; success = locked and not fell and not diverged and traversed "
+        "(the body ended past the hill or the stairs), with 95% Wilson intervals."
     )
     if varied_parameters(results.trials):
         ref_text = ", ".join(f"{n} seg {t}: case {c}" for (n, t), c in sorted(refs.items()))
