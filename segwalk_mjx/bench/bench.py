@@ -285,6 +285,13 @@ def run_bench(s: BenchSettings, out_path: str | None = None, log=print) -> dict:
                     rows.append(r)
                     log(_fmt(r))
                     save()
+            # The price of body contact: the same engine with only the feet colliding (target: the
+            # full model at most 25% slower, issue 11), at the largest batch.
+            feet_only = dataclasses.replace(robot, body_contact=False)
+            r = {**case, **bench_engine(feet_only, terrain, max(s.batches), s), "row": "a_engine_feet_only"}
+            rows.append(r)
+            log(_fmt(r))
+            save()
             if not s.skip_cpu:
                 for fn in (bench_cpu_rollout, bench_cpu_reference):
                     r = {**case, **fn(robot, terrain, s)}
