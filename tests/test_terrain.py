@@ -87,6 +87,21 @@ def test_rough_statistics_and_correlation_length():
     assert default.max() == pytest.approx(terrain.ROUGH_Z_SCALE, abs=1e-5)
 
 
+@pytest.mark.parametrize("corr_length", [0.1, 0.4])
+def test_rough_correlation_length_is_a_traced_per_trial_value(corr_length):
+    """One compiled generator serves any correlation length; the field's autocorrelation follows it."""
+    gen = jax.jit(lambda k, ell: terrain.terrain_heights(k, terrain.ROUGH, GRID, 0.1, ell))
+    fields = [np.asarray(gen(jax.random.key(s), corr_length)) for s in range(3)]
+    gen(jax.random.key(0), 0.77)  # another value: same compiled function
+    assert gen._cache_size() == 1
+    lag = int(round(corr_length / GRID.cell))
+    acs = []
+    for f in fields:
+        z = f - f.mean()
+        acs.append((z[:, :-lag] * z[:, lag:]).mean() / z.var())
+    assert np.mean(acs) == pytest.approx(math.exp(-0.5), abs=0.08)
+
+
 def test_height_lookup_matches_grid():
     h = terrain.stairs(jax.random.key(5))
     xs, ys = GRID.xs(), GRID.ys()

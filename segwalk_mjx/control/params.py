@@ -33,6 +33,9 @@ class ControllerParams(NamedTuple):
     head_sync_delay: object = 0.2  # s, the head (no one in front) leaves SYNC after this (reconstruction)
     # Per-trial terrain knob carried here so that sweeps treat it like any parameter.
     rough_z_scale: object = 0.1  # m, peak-to-peak height of rough terrain (terrain.generators docstring)
+    rough_corr_length: object = (
+        dims.SEGMENT_SPACING
+    )  # m, rough terrain correlation length ("frequency ~ segment length")
 
 
 PARAM_NAMES = ControllerParams._fields
@@ -53,6 +56,7 @@ _RANGES = {
     "fall_reach_tol": (0.0, False, 0.5, False),
     "head_sync_delay": (0.0, False, 10.0, False),
     "rough_z_scale": (0.0, False, 0.5, False),
+    "rough_corr_length": (0.025, False, 2.0, False),
 }
 # Notes on the printed Table I ranges: psi_max is printed [-0.6, 0.6]; a non-positive amplitude
 # leaves psi_thres no room, so we require (0, 0.6]. delta_phi is printed [0, phi_down), which
@@ -73,6 +77,7 @@ RANGE_TEXT = {
     "fall_reach_tol": "[0, 0.5] rad",
     "head_sync_delay": "[0, 10] s",
     "rough_z_scale": "[0, 0.5] m",
+    "rough_corr_length": "[0.025, 2] m (one grid cell and up)",
 }
 
 

@@ -217,16 +217,23 @@ class Simulator:
         """Number of compiled variants of the rollout so far (for recompile tests)."""
         return self._rollout._cache_size()
 
-    def terrain(self, trial_keys, terrain_codes, rough_z_scale=terrain.ROUGH_Z_SCALE) -> jax.Array:
+    def terrain(
+        self,
+        trial_keys,
+        terrain_codes,
+        rough_z_scale=terrain.ROUGH_Z_SCALE,
+        rough_corr_length=terrain.ROUGH_CORR_LENGTH,
+    ) -> jax.Array:
         """Per-trial heights (m), shape (B, nrow, ncol), exactly as the rollout draws them.
 
-        ``rough_z_scale``: scalar or (B,) m, the trials' ``ControllerParams.rough_z_scale``.
+        ``rough_z_scale``, ``rough_corr_length``: scalar or (B,) m, the trials' ControllerParams fields.
         """
         grid = self.cfg.robot.grid
         keys = jax.vmap(lambda k: jax.random.fold_in(k, STREAM_TERRAIN))(trial_keys)
         codes = jnp.asarray(terrain_codes)
         scale = jnp.broadcast_to(jnp.asarray(rough_z_scale, jnp.float32), codes.shape)
-        return jax.vmap(lambda k, c, z: terrain.terrain_heights(k, c, grid, z))(keys, codes, scale)
+        corr = jnp.broadcast_to(jnp.asarray(rough_corr_length, jnp.float32), codes.shape)
+        return jax.vmap(lambda k, c, z, ell: terrain.terrain_heights(k, c, grid, z, ell))(keys, codes, scale, corr)
 
     def initial_states(self, trial_keys, params: ControllerParams, terrain_codes):
         """Initial TrialState batch (for oracle tests against CPU MuJoCo)."""
@@ -236,7 +243,7 @@ class Simulator:
 
     @functools.partial(jax.jit, static_argnums=0)
     def _init_batch(self, trial_keys, params, codes):
-        heights = self.terrain(trial_keys, codes, params.rough_z_scale)
+        heights = self.terrain(trial_keys, codes, params.rough_z_scale, params.rough_corr_length)
         mb = self._batched_model(heights, codes)
         return jax.vmap(self._init_one, in_axes=(self._batched_axes, 0, 0, 0, 0))(
             mb, trial_keys, params, heights, codes
@@ -334,7 +341,7 @@ class Simulator:
 
     def _rollout_impl(self, trial_keys, params, codes, nan_mask):
         cfg = self.cfg
-        heights = self.terrain(trial_keys, codes, params.rough_z_scale)
+        heights = self.terrain(trial_keys, codes, params.rough_z_scale, params.rough_corr_length)
         mb = self._batched_model(heights, codes)
         axes = self._batched_axes
         st = jax.vmap(self._init_one, in_axes=(axes, 0, 0, 0, 0))(mb, trial_keys, params, heights, codes)

@@ -8,14 +8,19 @@ Terrains (paper, "Experimental Setup"):
 - FLOATING: gravity 0 and the robot lifted clear of the (flat) ground: fictive locomotion.
 - FLAT: all zeros.
 - ROUGH: a Gaussian-process sample with squared-exponential covariance of correlation length
-  ``corr_length`` (default one segment spacing, 0.2 m), rescaled so that its lowest point is 0 and
-  its highest is ``z_scale`` (m, peak-to-peak). The paper's "z-scale = 0.3" read as MuJoCo's
-  hfield elevation size (a [0, 1] GP sample times 0.3 m) gives 0.3 m peak-to-peak, height
-  std about 5 cm with slopes about 14 degrees, which is 2.2 times the robot's standing height:
-  on it our hexapod turns over (``python scripts/cpu_reference_experiments.py roughness``, CPU
-  MuJoCo with the reference controller, 8 trials each: 0.3 m 8/8 fell, 0.2 m 5/8, 0.1 m 5/8,
-  0.05 m 1/8). The default is 0.1 m (std about 1.7 cm); ``rough_z_scale`` is a per-trial
-  parameter and ``sweeps/roughness.toml`` sweeps it up to the literal 0.3 m.
+  ``rough_corr_length`` (per trial, default one segment spacing, 0.2 m), rescaled so that its
+  lowest point is 0 and its highest is ``rough_z_scale`` (m, peak-to-peak, per trial).
+  Our reading of the paper's "z-scale = 0.3, frequency about segment length": "frequency" is the
+  GP's correlation length, one segment; "z-scale" is MuJoCo's hfield elevation size, so a
+  [0, 1] GP sample times 0.3 m, i.e. 0.3 m peak-to-peak. Read that way the terrain is 2.2 times
+  the hexapod's standing height and contradicts the paper's own account of it ("slightly higher
+  variance", line 328; "a rigid and smooth 2.5 dimensional topography", line 389; T_rise and
+  T_fall raised only for "extremely rough" ground, line 219):
+  on it our old hexapod turned over 8 of 8 times (CPU MuJoCo, reference controller,
+  ``python scripts/cpu_reference_experiments.py roughness``: 0.3 m 8/8 fell, 0.2 m 5/8, 0.1 m
+  5/8, 0.05 m 1/8). We adopt the relative reading: the amplitude is a fraction of the 0.3 scale
+  that keeps the terrain below the body, default 0.1 m (std about 1.7 cm); both knobs are swept
+  (``sweeps/roughness.toml`` up to the literal 0.3 m).
 - HILL: "quadratic slopes ranging from -13.3 to 13.3 degrees" read as a smooth hill of four
   quadratic pieces: the slope rises linearly from 0 to +13.3 degrees, falls back to 0 at the top,
   on to -13.3 degrees and back to 0 at the far foot. No slope kinks (a single parabola has two,
@@ -139,11 +144,19 @@ def feature_end(name: str) -> float:
     return math.nan
 
 
-def terrain_heights(key: jax.Array, code, grid: TerrainGrid = DEFAULT_GRID, rough_z_scale=ROUGH_Z_SCALE) -> jax.Array:
+def terrain_heights(
+    key: jax.Array,
+    code,
+    grid: TerrainGrid = DEFAULT_GRID,
+    rough_z_scale=ROUGH_Z_SCALE,
+    rough_corr_length=ROUGH_CORR_LENGTH,
+) -> jax.Array:
     """Heights (m), shape (nrow, ncol), of terrain ``code`` (traced int is fine: all kinds are
     generated and one is selected, so a batch may mix kinds in one compiled call).
-    ``rough_z_scale`` (m, may be traced) sets the rough terrain's peak-to-peak height."""
-    kinds = [flat(key, grid), flat(key, grid), rough(key, grid, rough_z_scale), hill(key, grid), stairs(key, grid)]
+    ``rough_z_scale`` and ``rough_corr_length`` (m, may be traced) set the rough terrain's
+    peak-to-peak height and correlation length."""
+    rough_heights = rough(key, grid, rough_z_scale, rough_corr_length)
+    kinds = [flat(key, grid), flat(key, grid), rough_heights, hill(key, grid), stairs(key, grid)]
     return jnp.select([code == c for c in range(len(kinds))], kinds, kinds[0])
 
 
