@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
-import io
 import sys
 import traceback
 from collections.abc import Callable
@@ -102,13 +101,24 @@ def _args_validate(p):
     p.add_argument("sweep", metavar="SWEEP.toml")
     p.add_argument("--trials", type=_positive_int, help="override trials per case")
     p.add_argument("--chunk-size", type=_positive_int, help="override the chunk size")
+    p.add_argument(
+        "--device", choices=("cpu", "gpu"), help="estimate the time on this device kind only (default: every recorded)"
+    )
+
+
+def _size_warnings(warnings: list[str]):
+    for w in warnings:
+        print(f"segwalk: warning: {w}", file=sys.stderr)
 
 
 def cmd_validate(args) -> int:
+    from segwalk_mjx.sweep import cost
     from segwalk_mjx.sweep.config import load_sweep
 
     sweep = load_sweep(args.sweep, **_overrides(args))
-    print(sweep.summary())
+    lines, warnings = cost.report(sweep, args.device)
+    print("\n".join([sweep.summary(), *lines]))
+    _size_warnings(warnings)
     return 0
 
 
@@ -133,12 +143,15 @@ def cmd_run(args) -> int:
     from segwalk_mjx.sweep.config import load_sweep
     from segwalk_mjx.sweep.engine import run_sweep
 
+    from segwalk_mjx.sweep import cost
+
     overrides = _overrides(args)
     sweep = load_sweep(args.sweep, **overrides)
+    _size_warnings(cost.report(sweep, args.device)[1])
     res = run_sweep(
         sweep,
         args.out,
-        sweep_text=Path(args.sweep).read_text(),
+        sweep_text=Path(args.sweep).read_text(encoding="utf-8"),
         sweep_file=args.sweep,
         overrides=overrides,
         runtime=_runtime(args, deterministic_cpu=not args.native_cpu_math),
@@ -263,27 +276,46 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _quiet_imports(debug: bool):
-    """Import MJX with its stdout chatter (``Failed to import warp``) kept off our stdout."""
-    buf = io.StringIO()
-    with contextlib.redirect_stdout(buf):
-        try:
-            import mujoco.mjx  # noqa: F401
-        except Exception:  # reported properly by whatever needs it
-            pass
-    if debug and buf.getvalue():
-        sys.stderr.write(buf.getvalue())
+def _stop_line(ctx: dict, signum: int) -> str:
+    """The one line printed when a signal stops the command (no heavy imports: the watcher
+    thread may call this while the main thread is halfway through importing JAX)."""
+    import os
+
+    from segwalk_mjx.signals import describe
+
+    what = describe(signum)
+    target = ctx.get("target")
+    if ctx.get("command") in ("run", "resume") and target:
+        if os.path.isfile(os.path.join(str(target), "manifest.json")):
+            return f"segwalk: {what}; continue with `segwalk resume {target}`"
+        if ctx["command"] == "run":
+            return f"segwalk: {what} before any result was saved; start again with the same `segwalk run` command"
+    return f"segwalk: {what}"
 
 
-def main(argv=None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
+def _guess_context(argv: list[str]) -> dict:
+    words = [a for a in argv if not a.startswith("-")]
+    ctx = {"command": words[0] if words else None, "target": None}
+    for i, a in enumerate(argv):
+        if a == "--out" and i + 1 < len(argv):
+            ctx["target"] = argv[i + 1]
+        elif a.startswith("--out="):
+            ctx["target"] = a[len("--out=") :]
+    if ctx["command"] == "resume" and len(words) > 1:
+        ctx["target"] = words[1]
+    return ctx
+
+
+def _run_command(argv: list[str], ctx: dict) -> int:
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # argparse usage errors exit 2 already
         return int(exc.code or 0)
     args._argv = argv
-    _quiet_imports(args.debug)
+    ctx["command"] = args.command
+    ctx["target"] = getattr(args, "out", None) or getattr(args, "dir", None)
+    ctx["debug"] = args.debug
     from segwalk_mjx.sweep.config import SweepError, UserError
 
     try:
@@ -303,14 +335,42 @@ def main(argv=None) -> int:
             traceback.print_exc()
         return 2
     except KeyboardInterrupt:
-        where = getattr(args, "out", None) or getattr(args, "dir", None)
-        _err("interrupted" + (f"; continue with `segwalk resume {where}`" if where else ""))
-        return 130
+        raise
     except Exception as exc:
         if args.debug:
             traceback.print_exc()
         _err(f"internal error: {type(exc).__name__}: {exc} (run with --debug for the traceback)")
         return 1
+
+
+def main(argv=None) -> int:
+    """Run one subcommand; returns the exit code (130 after Ctrl-C, 143 after SIGTERM)."""
+    import os
+    import signal
+
+    from segwalk_mjx import signals
+
+    as_process = argv is None  # the console script / ``python -m``: may end the process early
+    argv = list(sys.argv[1:] if argv is None else argv)
+    ctx = _guess_context(argv)  # for a stop before argparse has run (imports take seconds)
+    stopped = None
+    with signals.installed(message=lambda signum: _stop_line(ctx, signum)):
+        try:
+            code = _run_command(argv, ctx)
+        except KeyboardInterrupt as exc:  # signals.Interrupted, or a plain one before install
+            stopped = getattr(exc, "signum", signal.SIGINT)
+            if ctx.get("debug"):
+                traceback.print_exc()
+            signals.print_once(_stop_line(ctx, stopped))
+            code = 128 + stopped
+    if stopped is not None and as_process:
+        # Do not wait for XLA work still in flight at interpreter exit; every file is already
+        # complete or cleaned up on resume.
+        with contextlib.suppress(Exception):
+            sys.stdout.flush()
+            sys.stderr.flush()
+        os._exit(code)
+    return code
 
 
 if __name__ == "__main__":

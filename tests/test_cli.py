@@ -176,34 +176,125 @@ def test_resume_not_a_results_dir(capsys, tmp_path):
     assert code == 2 and "not a directory" in err
 
 
+def finish_chunk(store: ResultsDir, sweep, chunk, t: float, session: int = 0, diverged: int = 0):
+    """A chunk as the engine records it: its table, then a ledger line with the table's record."""
+    import pandas as pd
+
+    record = store.write_chunk(chunk.chunk_id, pd.DataFrame(sweep.trial_table(chunk.trial_ids)))
+    store.append_ledger(
+        {
+            "chunk": chunk.chunk_id,
+            "trials": len(chunk.trial_ids),
+            "diverged": diverged,
+            "fell": 0,
+            "t": t,
+            "wall_s": 2.0,
+            "session": session,
+            "files": {store.relative(store.chunk_path(chunk.chunk_id)): record},
+        }
+    )
+
+
+def set_session_start(store: ResultsDir, epoch: float):
+    manifest = json.loads(store.manifest_path.read_text())
+    manifest["sessions"][-1]["start_epoch"] = epoch
+    store.write_manifest(manifest)
+
+
 def test_status_reports_progress_and_eta(capsys, tmp_path, good):
     store = started_dir(tmp_path / "res", good)
     sweep = load_sweep(good)
-    t = time.time()
-    for i, chunk in enumerate(sweep.chunks()[:1]):
-        store.chunk_path(chunk.chunk_id).write_bytes(b"")
-        store.append_ledger(
-            {
-                "chunk": chunk.chunk_id,
-                "trials": len(chunk.trial_ids),
-                "diverged": 1,
-                "fell": 0,
-                "t": t + i,
-                "wall_s": 2.0,
-                "session": 0,
-            }
-        )
+    assert sweep.n_chunks() == 3
+    now = time.time()
+    set_session_start(store, now - 60)
+    finish_chunk(store, sweep, sweep.chunks()[0], now - 30, diverged=1)
     code, out, err = segwalk(capsys, "status", tmp_path / "res")
     assert code == 0, err
-    total = len(sweep.chunks())
-    assert total == 3
-    assert "chunks 1/3" in out and "trials 2/6" in out
-    assert "diverged 1" in out and "ETA" in out
-    assert "interrupted" in out  # no process holds the lock
+    assert "chunks 1/3" in out and "trials 2/6" in out and "diverged 1" in out
+    # No process holds the lock: a stopped run gets no ETA, only what its last session did.
+    assert "interrupted" in out and "segwalk resume" in out
+    assert "ETA" not in out and "last session: 1 chunks" in out and "2 chunks/min" in out, out
     code, out, _ = segwalk(capsys, "status", tmp_path / "res", "--json")
-    assert code == 0 and json.loads(out)["chunks_done"] == 1
+    info = json.loads(out)
+    assert code == 0 and info["chunks_done"] == 1 and info["state"] == "interrupted" and info["eta_s"] is None
     code, _, err = segwalk(capsys, "status", tmp_path / "nothing")
     assert code == 2
+
+
+def test_status_eta_of_a_bursty_running_session(capsys, tmp_path):
+    """Chunks waiting for their case's Phaser finish together: the rate still counts the whole
+    session (the issue's "5.14e+03 chunks/min, ETA 0s" at 4 of 12 chunks)."""
+    path = tmp_path / "s.toml"
+    path.write_text(GOOD.replace("trials = 3", "trials = 12"))
+    store = started_dir(tmp_path / "res", path)
+    sweep = load_sweep(path)
+    assert sweep.n_chunks() == 12
+    now = time.time()
+    set_session_start(store, now - 120)
+    for i, chunk in enumerate(sweep.chunks()[:4]):
+        finish_chunk(store, sweep, chunk, now - 0.04 + 0.01 * i)  # four chunks within 30 ms
+    store.lock()  # as a running process holds it
+    try:
+        code, out, _ = segwalk(capsys, "status", tmp_path / "res", "--json")
+        info = json.loads(out)
+        assert info["state"] == "running" and info["chunks_done"] == 4
+        # 4 chunks in 120 s -> 2 chunks/min -> 8 chunks left take about 240 s.
+        assert info["rate_chunks_per_s"] == pytest.approx(4 / 120, rel=0.05)
+        assert 200 < info["eta_s"] < 260
+        code, out, _ = segwalk(capsys, "status", tmp_path / "res")
+        assert "running" in out and ("ETA 3m" in out or "ETA 4m" in out), out
+    finally:
+        store.unlock()
+
+
+def test_status_names_a_damaged_chunk(capsys, tmp_path, good):
+    store = started_dir(tmp_path / "res", good)
+    sweep = load_sweep(good)
+    for chunk in sweep.chunks():
+        finish_chunk(store, sweep, chunk, time.time())
+    path = store.chunk_path(1)
+    size = path.stat().st_size
+    with open(path, "r+b") as f:
+        f.truncate(size // 2)
+    code, out, _ = segwalk(capsys, "status", tmp_path / "res")
+    assert code == 0
+    assert "chunks 2/3" in out, out
+    assert f"damaged: chunks/chunk_00001.parquet: truncated ({size // 2} of {size} bytes)" in out, out
+    code, out, _ = segwalk(capsys, "status", tmp_path / "res", "--json")
+    assert json.loads(out)["damaged"] == {"chunks/chunk_00001.parquet": f"truncated ({size // 2} of {size} bytes)"}
+
+
+def test_stdout_holds_only_results(tmp_path, good):
+    """In a fresh process (MJX not imported yet): no "Failed to import warp" anywhere, and
+    stdout of status --json is JSON alone."""
+    import subprocess
+    import sys
+
+    started_dir(tmp_path / "res", good)
+    env = {**__import__("os").environ, "JAX_PLATFORMS": "cpu"}
+
+    def run(*args):
+        return subprocess.run(
+            [sys.executable, "-m", "segwalk_mjx.cli", *map(str, args)], capture_output=True, text=True, env=env
+        )
+
+    st = run("status", tmp_path / "res", "--json")
+    assert st.returncode == 0, st.stderr
+    assert json.loads(st.stdout)["name"] == "cli"
+    val = run("validate", good)
+    assert val.returncode == 0 and val.stdout.startswith("sweep 'cli'"), val.stdout
+    for res in (st, val):
+        assert "warp" not in res.stdout + res.stderr
+
+
+def test_sweep_file_not_utf8(capsys, tmp_path):
+    path = tmp_path / "latin1.toml"
+    path.write_bytes('[sweep]\nname = "caf\u00e9"\n'.encode("latin-1"))
+    for cmd in (["validate", path], ["run", path, "--out", tmp_path / "out"]):
+        code, out, err = segwalk(capsys, *cmd)
+        assert code == 2 and out == ""
+        assert err.count("\n") == 1 and "not UTF-8" in err and str(path) in err, err
+    assert not (tmp_path / "out").exists()
 
 
 def test_model_writes_loadable_xml(capsys, tmp_path):

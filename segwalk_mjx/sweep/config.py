@@ -77,6 +77,11 @@ except ImportError:  # pragma: no cover - the per-trial check alone still catche
 SCHEMA_VERSION = 1
 MAX_SEED = 2**32 - 1
 MAX_TRIALS_TOTAL = 100_000_000
+# Every case is a Python object, a Phaser fit and a file; 100k cases take ~60 MB to plan.
+MAX_CASES = 100_000
+# Above this many trials, uniform parameters are checked on their ranges, not on every draw
+# (a draw costs ~20 us in Python; the range check is exact for the pairwise bounds of params).
+MAX_TRIALS_DRAW_CHECK = 100_000
 
 
 class UserError(Exception):
@@ -316,10 +321,24 @@ class Sweep:
             self._chunks = out
         return self._chunks
 
+    def chunk_counts(self) -> dict[int, int]:
+        """Chunks per group, counted without listing trials: ``len`` of what :meth:`chunks`
+        builds (a test holds the two together), so that validate stays small at any size."""
+        if self._chunks is not None:
+            return {n: sum(c.n_segments == n for c in self._chunks) for n in self.groups()}
+        return {
+            n: _group_chunk_count([c for c in self.cases if c.n_segments == n], self.calibration_count, self.chunk_size)
+            for n in self.groups()
+        }
+
+    def n_chunks(self) -> int:
+        return sum(self.chunk_counts().values())
+
     def summary(self) -> str:
         grid = {n: p for n, p in self.params.items() if p.kind == "grid"}
         rand = {n: p for n, p in self.params.items() if p.kind == "uniform"}
-        chunks = self.chunks()
+        per_group = self.chunk_counts()
+        n_chunks = sum(per_group.values())
         lines = [
             f"sweep {self.name!r} (hash {self.hash[:12]}): valid",
             f"  segments {self.segments}; terrains {self.terrains}; duration {self.duration_s:g} s; seed {self.seed}",
@@ -330,10 +349,9 @@ class Sweep:
             f"  cases {len(self.cases)}"
             + (f" ({self.dropped_cases} invalid grid combinations dropped)" if self.dropped_cases else "")
             + f"; trials per case {self.trials}; total trials {self.n_trials}",
-            f"  chunks {len(chunks)} of {self.chunk_size} trials"
-            + "".join(f"; {n} segments: {sum(c.n_segments == n for c in chunks)}" for n in self.groups()),
-            f"  compiled simulators {len(self.groups())}; env-steps "
-            f"{len(chunks) * self.chunk_size * self.sim_config(self.segments[0]).n_steps:.3g} (incl. padding)",
+            f"  chunks {n_chunks} of {self.chunk_size} trials"
+            + "".join(f"; {n} segments: {k}" for n, k in per_group.items()),
+            f"  compiled simulators {len(self.groups())}",
         ]
         return "\n".join(lines)
 
@@ -369,6 +387,23 @@ def _group_layout(cases: list[Case], m: int, cs: int) -> list[list[int]]:
     return chunks
 
 
+def _group_chunk_count(cases: list[Case], m: int, cs: int) -> int:
+    """``len(_group_layout(cases, m, cs))`` in O(1): the same closing rules, counted."""
+    k = len(cases)
+    if k == 0:
+        return 0
+    trials = sum(c.trials for c in cases)
+    if m > cs:  # streamed blocks: one unbroken sequence
+        return -(-trials // cs)
+    per = cs // m  # calibration blocks per chunk
+    q, r = divmod(k, per)
+    if per * m == cs:
+        closed, open_ = q, r * m
+    else:  # a chunk of `per` blocks closes only when the next block arrives
+        closed, open_ = (q, r * m) if r else (q - 1, per * m)
+    return closed + -(-(open_ + trials - k * m) // cs)
+
+
 def sweep_hash(resolved: dict) -> str:
     text = json.dumps({"schema": SCHEMA_VERSION, **resolved}, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode()).hexdigest()
@@ -382,9 +417,14 @@ def load_sweep(path, *, trials: int | None = None, chunk_size: int | None = None
     """Read, validate and expand a sweep file; raise SweepError listing every problem."""
     path = Path(path)
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise UserError(f"cannot read sweep file {path}: {exc.strerror or exc}") from None
+    except UnicodeDecodeError as exc:
+        raise UserError(
+            f"sweep file {path} is not UTF-8 text (byte 0x{exc.object[exc.start]:02x} at offset {exc.start}); "
+            "a sweep file is TOML, which must be UTF-8"
+        ) from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -631,6 +671,13 @@ def _expand_cases(resolved: dict, specs: dict[str, ParamSpec], errors: list[str]
     grid_names = [n for n in PARAM_NAMES if specs[n].kind == "grid"]
     n_combos = math.prod(len(specs[n].values) for n in grid_names)
     n_cases = len(resolved["robot"]["segments"]) * len(resolved["terrain"]["kinds"]) * n_combos
+    if n_cases > MAX_CASES:
+        axes = " x ".join(
+            [f"{len(resolved['robot']['segments'])} segment counts", f"{len(resolved['terrain']['kinds'])} terrains"]
+            + [f"{len(specs[n].values)} {n}" for n in grid_names]
+        )
+        errors.append(f"params: {axes} = {n_cases} cases, more than the allowed {MAX_CASES}; use fewer grid values")
+        return [], 0
     if n_cases * s["trials"] > MAX_TRIALS_TOTAL:
         errors.append(
             f"sweep.trials: {n_cases} cases x {s['trials']} trials = {n_cases * s['trials']} trials, more than "
@@ -666,24 +713,76 @@ _VALIDATE_MSG = re.compile(r"^(?P<name>\w+)=(?P<value>\S+)(?: \(trial (?P<trial>
 
 
 def _check_trials(sweep: Sweep, errors: list[str]):
-    """``validate`` on the parameters of every resolved trial; one message per field."""
-    ids = np.arange(sweep.n_trials, dtype=np.int64)
-    values = sweep.trial_params(ids)
+    """``validate`` on the parameters of every resolved trial; one message per field.
+
+    Bounded in memory and time at any size: trials are checked in blocks; without uniform
+    parameters the first trial of a case stands for all of its trials; above
+    MAX_TRIALS_DRAW_CHECK trials, uniform parameters that enter a bound relative to another
+    parameter are checked at the ends of their ranges (their fixed bounds were checked already).
+    """
+    block = 65_536
+    found: dict[str, str] = {}
+    uniform = [p.name for p in sweep.params.values() if p.kind == "uniform"]
+    if not uniform or sweep.n_trials > MAX_TRIALS_DRAW_CHECK:
+        firsts = np.array([c.first_trial for c in sweep.cases], dtype=np.int64)
+        relative = {n for n, (lo, _, hi, _) in _PARAM_RANGES.items() if isinstance(lo, str) or isinstance(hi, str)}
+        relative |= {b.lstrip("-") for lo, _, hi, _ in _PARAM_RANGES.values() for b in (lo, hi) if isinstance(b, str)}
+        ends = [n for n in uniform if n in relative]
+        corners = np.array(list(itertools.product((0, 1), repeat=len(ends))), dtype=np.int64).reshape(2 ** len(ends), -1)
+        per = max(1, block // len(corners))
+        for start in range(0, len(firsts), per):
+            ids = np.repeat(firsts[start : start + per], len(corners))
+            values = _fixed_params(sweep, ids)
+            for j, name in enumerate(ends):
+                lo, hi = sweep.params[name].values
+                top = np.nextafter(hi, lo)  # a draw is in [lo, hi)
+                values[name] = np.where(np.tile(corners[:, j], len(ids) // len(corners)) == 1, top, lo)
+
+            def where(k, ids=ids):
+                tid = int(ids[k])
+                case = sweep.cases[tid // sweep.trials].describe()
+                return f" (case {case[5:]}, a uniform parameter at an end of its range)" if ends else f" (trial_id {tid}, {case})"
+
+            _collect(values, where, found)
+    else:
+        for start in range(0, sweep.n_trials, block):
+            ids = np.arange(start, min(start + block, sweep.n_trials), dtype=np.int64)
+
+            def where(k, ids=ids):
+                tid = int(ids[k])
+                return f" (trial_id {tid}, {sweep.cases[tid // sweep.trials].describe()})"
+
+            _collect(sweep.trial_params(ids), where, found)
+    hint = ""
+    if not sweep.resolved["sweep"]["drop_invalid_cases"] and any(p.kind == "grid" for p in sweep.params.values()):
+        hint = "; set sweep.drop_invalid_cases = true to leave invalid grid combinations out"
+    for name in [*PARAM_NAMES, *sorted(set(found) - set(PARAM_NAMES))]:
+        if name in found:
+            errors.append(found[name] + hint if name in PARAM_NAMES else found[name])
+
+
+def _fixed_params(sweep: Sweep, trial_ids: np.ndarray) -> dict[str, np.ndarray]:
+    """Per-trial values of the fixed and grid parameters; uniform ones at their lower end."""
+    cases = trial_ids // sweep.trials
+    out = {}
+    for name in PARAM_NAMES:
+        p = sweep.params[name]
+        if p.kind == "grid":
+            out[name] = sweep._case_grid[name][cases]
+        else:
+            out[name] = np.full(len(trial_ids), p.values[0], dtype=np.float64)
+    return out
+
+
+def _collect(values: dict[str, np.ndarray], where, found: dict[str, str]):
+    """Validate one block of trials; keep the first message per field in ``found``."""
     try:
         validate(ControllerParams(**values))
     except ParameterError as exc:
         for part in str(exc).split("; "):
             m = _VALIDATE_MSG.match(part)
             if not m:
-                errors.append(f"params: {part}")
+                found.setdefault(f"~{part}", f"params: {part}")
                 continue
-            where = ""
-            if m["trial"] is not None:
-                tid = int(m["trial"])
-                where = f" (trial_id {tid}, {sweep.cases[tid // sweep.trials].describe()})"
-            hint = ""
-            if not sweep.resolved["sweep"]["drop_invalid_cases"] and any(
-                p.kind == "grid" for p in sweep.params.values()
-            ):
-                hint = "; set sweep.drop_invalid_cases = true to leave invalid grid combinations out"
-            errors.append(f"params.{m['name']}={m['value']}{where}{m['rest']}{hint}")
+            at = where(int(m["trial"])) if m["trial"] is not None else ""
+            found.setdefault(m["name"], f"params.{m['name']}={m['value']}{at}{m['rest']}")

@@ -60,7 +60,14 @@ from segwalk_mjx.sweep.config import (
     sweep_from_dict,
     sweep_hash,
 )
-from segwalk_mjx.sweep.store import ResultsDir, atomic_write_bytes, atomic_write_npz, atomic_write_parquet, now_iso
+from segwalk_mjx.sweep.store import (
+    TRIALS,
+    ResultsDir,
+    atomic_write_bytes,
+    atomic_write_npz,
+    atomic_write_parquet,
+    now_iso,
+)
 
 DEFAULT_CACHE_DIR = "~/.cache/segwalk_mjx/jax"
 CPU_DETERMINISM_FLAG = "--xla_cpu_max_isa=AVX"
@@ -259,8 +266,11 @@ def _diff_resolved(a: dict, b: dict, prefix: str = "") -> list[str]:
 
 
 class _Run:
-    def __init__(self, sweep: Sweep, store: ResultsDir, manifest: dict, *, nan_trial_ids, progress, log, overlap=False):
+    def __init__(
+        self, sweep: Sweep, store: ResultsDir, manifest: dict, *, nan_trial_ids, progress, log, overlap=False, rerun=()
+    ):
         self.sweep = sweep
+        self.rerun = set(rerun)  # chunk ids to simulate again although their files check out
         self.overlap = overlap  # summarise/write chunk k in a worker thread while chunk k+1 simulates
         self._pool = None
         self._pending_finish = None
@@ -306,12 +316,12 @@ class _Run:
         if case_id in self.phasers:
             return True
         path = self.store.phaser_path(case_id)
-        if not path.is_file():
+        if not path.is_file() or self.store.check_phaser(case_id) is not None:
             return False
         try:
             with np.load(path, allow_pickle=False) as z:
                 data = {k: z[k] for k in z.files}
-        except (OSError, ValueError):
+        except Exception:  # damaged after the check: refit as if missing
             return False
         if bool(data.get("failed", False)):
             self.phasers[case_id] = None
@@ -431,8 +441,9 @@ class _Run:
         sweep = self.sweep
         every = sweep.output["timeseries_every"]
         keep = sweep.output["timeseries_trials"]
+        records: dict[str, dict] = {}
         if keep <= 0:
-            return
+            return records
         cases = sweep.case_of(chunk_ids)
         params = sweep.trial_params(chunk_ids)
         for i, tid in enumerate(chunk_ids):
@@ -457,12 +468,18 @@ class _Run:
                 else np.float64(np.nan),
                 **{f"param_{k}": np.float64(v[i]) for k, v in params.items()},
             )
-            atomic_write_npz(self.store.timeseries_path(int(tid)), arrays)
+            path = self.store.timeseries_path(int(tid))
+            records[self.store.relative(path)] = atomic_write_npz(path, arrays)
+        return records
 
     def finish_chunk(self, chunk: Chunk, obs: dict, t0: float):
         frame = self.summarize(chunk.trial_ids, obs)
-        self.store.write_chunk(chunk.chunk_id, frame)
-        self.write_timeseries(chunk.trial_ids, obs)
+        store = self.store
+        files = {store.relative(store.chunk_path(chunk.chunk_id)): store.write_chunk(chunk.chunk_id, frame)}
+        files.update(self.write_timeseries(chunk.trial_ids, obs))
+        # The Phasers its rows used: checked by parsing (a refit may rewrite them), not by checksum.
+        for c in np.unique(self.sweep.case_of(chunk.trial_ids)):
+            files[store.relative(store.phaser_path(int(c)))] = None
         entry = {
             "chunk": chunk.chunk_id,
             "n_segments": chunk.n_segments,
@@ -472,6 +489,7 @@ class _Run:
             "t": round(time.time(), 3),
             "wall_s": round(time.time() - t0, 3),
             "session": self.session,
+            "files": files,
         }
         self.store.append_ledger(entry)
         self.done_trials += entry["trials"]
@@ -559,7 +577,7 @@ class _Run:
 
         sweep, store = self.sweep, self.store
         chunks = sweep.chunks()
-        done = store.done_chunks()
+        done = {c: e for c, e in store.done_chunks().items() if c not in self.rerun}
         self.done_trials = sum(len(c.trial_ids) for c in chunks if c.chunk_id in done)
         self.done_diverged = sum(int(done[c]["diverged"]) for c in done)
         pending = [c for c in chunks if c.chunk_id not in done]
@@ -579,6 +597,11 @@ class _Run:
                 if group:
                     self.run_group(n, group)
             self.drain()
+        except KeyboardInterrupt:
+            if self._pool is not None:  # stop now; a chunk being written is lost, not torn
+                self._pool.shutdown(wait=False, cancel_futures=True)
+                self._pool = None
+            raise
         finally:
             if self._pool is not None:
                 self._pool.shutdown(wait=True)
@@ -588,7 +611,16 @@ class _Run:
 def _finalize(sweep: Sweep, store: ResultsDir):
     import pandas as pd
 
-    frames = [pd.read_parquet(store.chunk_path(c.chunk_id)) for c in sweep.chunks()]
+    frames = []
+    for c in sweep.chunks():
+        path = store.chunk_path(c.chunk_id)
+        try:
+            frames.append(pd.read_parquet(path))
+        except Exception as exc:  # damaged since it was checked: the next resume re-runs it
+            raise UserError(
+                f"{path} became unreadable during the run ({type(exc).__name__}); "
+                f"`segwalk resume {store.path}` re-runs its chunk"
+            ) from None
     df = pd.concat(frames, ignore_index=True).sort_values("trial_id", kind="stable").reset_index(drop=True)
     ids = df["trial_id"].to_numpy()
     if len(ids) != sweep.n_trials or not np.array_equal(ids, np.arange(sweep.n_trials)):
@@ -596,8 +628,8 @@ def _finalize(sweep: Sweep, store: ResultsDir):
             f"results in {store.path} are inconsistent: {len(ids)} rows for {sweep.n_trials} trials "
             f"({len(ids) - len(np.unique(ids))} duplicate trial ids)"
         )
-    atomic_write_parquet(store.trials_path, df)
-    return df
+    record = atomic_write_parquet(store.trials_path, df)
+    return df, record
 
 
 def _clean_temp_files(store: ResultsDir):
@@ -612,49 +644,67 @@ def _counts(sweep: Sweep) -> dict:
     return {
         "cases": len(sweep.cases),
         "trials": sweep.n_trials,
-        "chunks": len(sweep.chunks()),
+        "chunks": sweep.n_chunks(),
         "groups": sweep.groups(),
         "chunk_size": sweep.chunk_size,
     }
 
 
-def _execute(sweep: Sweep, store: ResultsDir, manifest: dict, *, nan_trial_ids, progress, log) -> dict:
+def _execute(sweep: Sweep, store: ResultsDir, manifest: dict, *, nan_trial_ids, progress, log, rerun=()) -> dict:
+    from segwalk_mjx import signals
+
     session = manifest["sessions"][-1]
     t0 = time.time()
     overlap = (session.get("platform") or "cpu").lower() != "cpu"
     if os.environ.get("SEGWALK_OVERLAP") in ("0", "1"):
         overlap = os.environ["SEGWALK_OVERLAP"] == "1"
     session["overlap"] = overlap
-    run = _Run(sweep, store, manifest, nan_trial_ids=nan_trial_ids, progress=progress, log=log, overlap=overlap)
-    try:
-        run.run()
-    except BaseException:
-        session.update(end_time=now_iso(), wall_s=round(time.time() - t0, 3), status="interrupted")
+
+    def stopped(status: str, signum: int | None = None):
+        session.update(end_time=now_iso(), wall_s=round(time.time() - t0, 3), status=status)
+        if signum is not None:
+            session["signal"] = signals.describe(signum)
         with contextlib.suppress(Exception):
             store.write_manifest(manifest)
+
+    # A signal while the main thread sits in XLA: the watcher records the session (signals.py).
+    handle = signals.on_stop(lambda signum: stopped("interrupted", signum))
+    try:
+        run = _Run(
+            sweep, store, manifest, nan_trial_ids=nan_trial_ids, progress=progress, log=log, overlap=overlap, rerun=rerun
+        )
+        run.run()
+        df, table_record = _finalize(sweep, store)
+        # Count failed phasers of cases finished in earlier sessions too.
+        for case in sweep.cases:
+            if case.case_id not in run.phasers:
+                run.load_phaser(case.case_id)
+        failed = sorted(run.failed_cases)
+        results = {
+            "trials": int(len(df)),
+            "diverged": int(df["diverged"].sum()),
+            "fell": int(df["fell"].sum()),
+            "locked": int(np.isfinite(df["lock_time_periods"]).sum()),
+            "phase_failed_cases": len(failed),
+            "metric_failed_trials": int((~df["metrics_ok"]).sum()),
+            "table": table_record,  # size and sha256 of trials.parquet, checked when it is read
+        }
+        session.update(end_time=now_iso(), wall_s=round(time.time() - t0, 3), status="complete")
+        manifest.update(
+            status="complete",
+            end_time=now_iso(),
+            wall_s=round(sum(s.get("wall_s", 0.0) for s in manifest["sessions"]), 3),
+            results=results,
+        )
+        store.write_manifest(manifest)
+    except signals.Interrupted as exc:
+        stopped("interrupted", exc.signum)
         raise
-    df = _finalize(sweep, store)
-    # Count failed phasers of cases finished in earlier sessions too.
-    for case in sweep.cases:
-        if case.case_id not in run.phasers:
-            run.load_phaser(case.case_id)
-    failed = sorted(run.failed_cases)
-    session.update(end_time=now_iso(), wall_s=round(time.time() - t0, 3), status="complete")
-    results = {
-        "trials": int(len(df)),
-        "diverged": int(df["diverged"].sum()),
-        "fell": int(df["fell"].sum()),
-        "locked": int(np.isfinite(df["lock_time_periods"]).sum()),
-        "phase_failed_cases": len(failed),
-        "metric_failed_trials": int((~df["metrics_ok"]).sum()),
-    }
-    manifest.update(
-        status="complete",
-        end_time=now_iso(),
-        wall_s=round(sum(s.get("wall_s", 0.0) for s in manifest["sessions"]), 3),
-        results=results,
-    )
-    store.write_manifest(manifest)
+    except BaseException as exc:
+        stopped("failed" if isinstance(exc, Exception) else "interrupted")
+        raise
+    finally:
+        signals.remove(handle)
     if results["diverged"]:
         log(f"{results['diverged']} of {results['trials']} trials diverged (flagged in trials.parquet)")
     if failed:
@@ -663,7 +713,13 @@ def _execute(sweep: Sweep, store: ResultsDir, manifest: dict, *, nan_trial_ids, 
 
 
 def _new_session(argv, runtime_info) -> dict:
-    return {"start_time": now_iso(), "argv": list(argv or sys.argv), "pid": os.getpid(), **(runtime_info or {})}
+    return {
+        "start_time": now_iso(),
+        "start_epoch": round(time.time(), 3),  # for status's rate
+        "argv": list(argv or sys.argv),
+        "pid": os.getpid(),
+        **(runtime_info or {}),
+    }
 
 
 def prepare_run_dir(sweep: Sweep, out) -> ResultsDir | dict:
@@ -841,26 +897,115 @@ def resume_sweep(
     check(store.sweep_copy, "stored sweep copy", False)
     if sweep_file is None and manifest.get("sweep_file"):
         check(Path(manifest["sweep_file"]), "sweep file", False)
-    if manifest.get("status") == "complete" and store.trials_path.is_file():
-        log(f"{store.path}: sweep already complete; nothing to resume")
-        return {"status": "already complete", "path": str(store.path), **manifest.get("results", {})}
+    if manifest.get("status") == "complete":
+        rerun, damaged = check_results(sweep, store, manifest)
+        if not damaged:
+            log(f"{store.path}: sweep already complete; nothing to resume")
+            return {"status": "already complete", "path": str(store.path), **manifest.get("results", {})}
+    store.check_writable("resume")
     store.lock()
     try:
-        runtime = runtime or Runtime(deterministic_cpu=manifest.get("runtime", {}).get("deterministic_cpu", True))
-        info = configure_runtime(runtime, log=log)
+        rerun, damaged = check_results(sweep, store, manifest)
+        for rel, why in damaged.items():
+            log(f"damaged: {store.path / rel}: {why}; {_repair_text(rel)}")
         store.repair_ledger()
         _clean_temp_files(store)
         for d in (store.chunks_dir, store.phasers_dir, store.timeseries_dir):
             d.mkdir(exist_ok=True)
+        # The session is on record before JAX starts, so a stop at any moment is recorded.
+        session = _new_session(argv, {})
         manifest["status"] = "running"
-        manifest.setdefault("sessions", []).append(_new_session(argv, info))
+        manifest.setdefault("sessions", []).append(session)
+        if damaged:
+            session["damaged"] = [f"{rel}: {why}" for rel, why in damaged.items()]
         store.write_manifest(manifest)
+        runtime = runtime or Runtime(deterministic_cpu=manifest.get("runtime", {}).get("deterministic_cpu", True))
+        info = _configure_in_session(runtime, store, manifest, session, log)
         nan_ids = manifest.get("testing", {}).get("nan_trial_ids", [])
-        done = len(store.done_chunks())
-        log(f"resuming {sweep.name!r}: {done} of {len(sweep.chunks())} chunks done")
-        return _execute(sweep, store, manifest, nan_trial_ids=nan_ids, progress=progress, log=log)
+        done = len(set(store.done_chunks()) - rerun)
+        log(f"resuming {sweep.name!r}: {done} of {sweep.n_chunks()} chunks done")
+        return _execute(sweep, store, manifest, nan_trial_ids=nan_ids, progress=progress, log=log, rerun=rerun)
     finally:
         store.unlock()
+
+
+def _configure_in_session(runtime: Runtime, store: ResultsDir, manifest: dict, session: dict, log) -> dict:
+    """configure_runtime, recording in the session a failure or a stop while JAX starts."""
+    from segwalk_mjx import signals
+
+    def stopped(status: str, signum=None):
+        session.update(end_time=now_iso(), status=status)
+        if signum is not None:
+            session["signal"] = signals.describe(signum)
+        with contextlib.suppress(Exception):
+            store.write_manifest(manifest)
+
+    handle = signals.on_stop(lambda signum: stopped("interrupted", signum))
+    try:
+        info = configure_runtime(runtime, log=log)
+    except signals.Interrupted as exc:
+        stopped("interrupted", exc.signum)
+        raise
+    except BaseException as exc:
+        stopped("failed" if isinstance(exc, Exception) else "interrupted")
+        raise
+    finally:
+        signals.remove(handle)
+    session.update(info)
+    store.write_manifest(manifest)
+    return info
+
+
+def check_results(sweep: Sweep, store: ResultsDir, manifest: dict) -> tuple[set[int], dict[str, str]]:
+    """Check every file of ``store`` that later work reads, down to the checksums.
+
+    Returns (chunk ids to simulate again, damaged file -> problem). A chunk is simulated again
+    when its table or a time series of it is damaged, or when it holds the calibration block of
+    a case whose Phaser is damaged or missing although rows of the case are done (the refit
+    from the same trials gives the same Phaser). A damaged ``trials.parquet`` needs no chunk:
+    it is rebuilt from the chunk tables.
+    """
+    chunks = sweep.chunks()
+    keep = sweep.output["timeseries_trials"]
+
+    def expected(entry):  # ledger lines of older versions list no time series
+        cid = int(entry["chunk"])
+        if not 0 <= cid < len(chunks):
+            return []
+        ids = chunks[cid].trial_ids
+        first = np.array([sweep.cases[int(c)].first_trial for c in sweep.case_of(ids)], dtype=np.int64)
+        return [store.relative(store.timeseries_path(int(t))) for t in ids[ids - first < keep]]
+
+    check = store.check_done(deep=True, expected=expected)
+    rerun = set(check.rerun)
+    damaged = dict(check.damaged)
+    cases_done = set()
+    for cid in check.done:
+        if 0 <= cid < len(chunks):
+            cases_done.update(int(c) for c in np.unique(sweep.case_of(chunks[cid].trial_ids)))
+    bad_cases = []
+    for c in sorted(cases_done):
+        rel = store.relative(store.phaser_path(c))
+        why = check.phasers.get(c) or store.check_phaser(c) or (None if store.phaser_path(c).is_file() else "missing")
+        if why is not None:
+            damaged[rel] = why
+            bad_cases.append(c)
+    if bad_cases:
+        calib = set(np.concatenate([sweep.calibration_ids(sweep.cases[c]) for c in bad_cases]).tolist())
+        rerun.update(ch.chunk_id for ch in chunks if calib.intersection(ch.trial_ids.tolist()))
+    if manifest.get("status") == "complete":
+        why = store.check_table(manifest, deep=True)
+        if why is not None:
+            damaged[store.relative(store.trials_path)] = why
+    return rerun, damaged
+
+
+def _repair_text(rel: str) -> str:
+    if rel == TRIALS:
+        return "rebuilding it from the chunk tables"
+    if rel.startswith("phasers/"):
+        return "re-running the chunks of its calibration trials to fit it again"
+    return "re-running its chunk"
 
 
 # ---------------------------------------------------------------------------------------------
@@ -874,47 +1019,90 @@ def _fmt_s(seconds: float) -> str:
     return f"{h}h{m:02d}m{s:02d}s" if h else (f"{m}m{s:02d}s" if m else f"{s}s")
 
 
+def _session_start(session: dict) -> float | None:
+    if session.get("start_epoch") is not None:
+        return float(session["start_epoch"])
+    try:  # older manifests: second resolution is enough for a rate
+        return time.mktime(time.strptime(session["start_time"], "%Y-%m-%dT%H:%M:%S%z"))
+    except (KeyError, TypeError, ValueError):
+        return None
+
+
 def status(out) -> dict:
-    """Progress of the results directory ``out`` from its manifest and ledger."""
+    """Progress of the results directory ``out``: its manifest, ledger and a check of its files.
+
+    ``state``: running (a process holds the lock), interrupted, complete, or damaged (complete,
+    but a file is damaged: resume repairs it). ``damaged`` maps each damaged file to its problem
+    (sizes are compared here; resume also compares checksums). The rate is that of the latest
+    session, over its whole wall time so far (compile included, so it errs low at first); an ETA
+    is given only while a process is running.
+    """
     store = ResultsDir(out)
     if not store.path.is_dir():
         raise UserError(f"status: {store.path} is not a directory")
     manifest = store.read_manifest()
     counts = manifest.get("counts", {})
-    done = store.done_chunks()
-    entries = sorted(done.values(), key=lambda e: e.get("t", 0))
+    check = store.check_done(deep=False)
+    entries = list(check.done.values())
     total_chunks = int(counts.get("chunks", 0))
     total_trials = int(counts.get("trials", 0))
-    done_trials = sum(int(e.get("trials", 0)) for e in entries)
+    damaged = dict(check.damaged)
+    complete = manifest.get("status") == "complete"
+    if complete:
+        why = store.check_table(manifest, deep=False)
+        if why is not None:
+            damaged[store.relative(store.trials_path)] = why
+    running_now = _lock_held(store)
+    if running_now:
+        state = "running"
+    elif complete:
+        state = "damaged" if damaged else "complete"
+    else:
+        state = "interrupted"
     info = {
+        "path": str(store.path),
         "name": manifest.get("name"),
         "sweep_hash": manifest.get("sweep_hash"),
         "status": manifest.get("status"),
+        "state": state,
+        "running_now": running_now,
         "chunks_done": len(entries),
         "chunks_total": total_chunks,
-        "trials_done": done_trials,
+        "trials_done": sum(int(e.get("trials", 0)) for e in entries),
         "trials_total": total_trials,
         "diverged": sum(int(e.get("diverged", 0)) for e in entries),
         "fell": sum(int(e.get("fell", 0)) for e in entries),
-        "eta_s": None,
+        "damaged": damaged,
+        "session": None,
         "rate_chunks_per_s": None,
+        "eta_s": None,
     }
-    # Rate from the ledger timestamps of the latest session (compile time excluded: the first
-    # chunk's own duration is not counted).
-    if entries:
-        last_session = entries[-1].get("session")
-        same = [e for e in entries if e.get("session") == last_session]
-        if len(same) >= 2:
-            span = same[-1]["t"] - same[0]["t"]
+    sessions = manifest.get("sessions") or []
+    ledger = store.read_ledger()
+    # The session to take the rate from: the current one while running, else the last that did work.
+    pick = len(sessions) - 1
+    if not running_now:
+        worked = [int(e["session"]) for e in ledger if isinstance(e.get("session"), int)]
+        pick = max(worked) if worked else pick
+    if 0 <= pick < len(sessions):
+        start = _session_start(sessions[pick])
+        mine = [e for e in ledger if e.get("session") == pick and isinstance(e.get("t"), (int, float))]
+        end = time.time() if running_now and pick == len(sessions) - 1 else max((e["t"] for e in mine), default=None)
+        info["session"] = {
+            "index": pick,
+            "start_time": sessions[pick].get("start_time"),
+            "chunks": len(mine),
+            "wall_s": round(end - start, 3) if start is not None and end is not None else None,
+        }
+        if mine and start is not None:
+            span = max(e["t"] for e in mine) - start
             if span > 0:
-                info["rate_chunks_per_s"] = (len(same) - 1) / span
-        elif same and same[0].get("wall_s"):
-            info["rate_chunks_per_s"] = 1.0 / max(same[0]["wall_s"], 1e-9)
+                info["rate_chunks_per_s"] = len(mine) / span
     remaining = total_chunks - len(entries)
-    if info["status"] != "complete" and remaining > 0 and info["rate_chunks_per_s"]:
-        info["eta_s"] = remaining / info["rate_chunks_per_s"]
-    if manifest.get("status") == "running" and remaining > 0:
-        info["running_now"] = _lock_held(store)
+    if running_now and remaining > 0 and info["rate_chunks_per_s"]:
+        # Time since the last chunk already counts towards the next one.
+        since = time.time() - max(e["t"] for e in mine)
+        info["eta_s"] = max(remaining / info["rate_chunks_per_s"] - since, 0.0)
     return info
 
 
@@ -936,15 +1124,28 @@ def _lock_held(store: ResultsDir) -> bool:
 
 
 def format_status(info: dict) -> str:
-    state = info["status"]
-    if state == "running" and info.get("running_now") is False:
-        state = "interrupted (continue with `segwalk resume DIR`)"
+    path = info.get("path", "DIR")
+    state = info["state"]
+    text = {
+        "interrupted": f"interrupted (continue with `segwalk resume {path}`)",
+        "damaged": f"complete but damaged (`segwalk resume {path}` repairs it)",
+    }.get(state, state)
     lines = [
-        f"sweep {info['name']!r} (hash {str(info['sweep_hash'])[:12]}): {state}",
+        f"sweep {info['name']!r} (hash {str(info['sweep_hash'])[:12]}): {text}",
         f"  chunks {info['chunks_done']}/{info['chunks_total']}, trials {info['trials_done']}/{info['trials_total']}",
         f"  diverged {info['diverged']}, fell {info['fell']}",
     ]
-    if info.get("eta_s") is not None:
-        rate = info["rate_chunks_per_s"]
-        lines.append(f"  rate {rate * 60:.3g} chunks/min, ETA {_fmt_s(info['eta_s'])}")
+    for rel, why in info.get("damaged", {}).items():
+        lines.append(f"  damaged: {rel}: {why}; `segwalk resume {path}` re-runs or rebuilds it")
+    sess, rate = info.get("session"), info.get("rate_chunks_per_s")
+    if state == "running":
+        if rate:
+            eta = f", ETA {_fmt_s(info['eta_s'])}" if info.get("eta_s") is not None else ""
+            lines.append(f"  rate {rate * 60:.3g} chunks/min since this session started (compile included){eta}")
+        elif sess and sess.get("wall_s") is not None:
+            lines.append(f"  no chunk finished yet in this session (started {_fmt_s(sess['wall_s'])} ago)")
+    elif sess and sess["chunks"] and rate:
+        lines.append(
+            f"  last session: {sess['chunks']} chunks in {_fmt_s(sess['wall_s'])} ({rate * 60:.3g} chunks/min)"
+        )
     return "\n".join(lines)

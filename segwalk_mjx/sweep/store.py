@@ -13,19 +13,26 @@ Layout of ``DIR``::
 
 Every file is written to a temporary name in its own directory, flushed, fsync'ed and moved in
 place with ``os.replace``; the ledger line of a chunk is appended only after its files are in
-place. A kill at any moment therefore loses at most the chunk in flight: on resume a chunk
-counts as done only when it is in the ledger *and* its file exists.
+place, and records their sizes and sha256 (``files``); ``results.table`` in the manifest does
+the same for ``trials.parquet``. A kill at any moment therefore loses at most the chunk in
+flight, and a file damaged later (truncated, overwritten, torn by a full disk) is found by the
+checks of :meth:`ResultsDir.check_done`: a chunk counts as done only when its ledger line, its
+table, its time series and the Phasers of its cases all check out.
 """
 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import errno
 import fcntl
+import hashlib
 import io
 import json
 import os
+import threading
 import time
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -50,7 +57,8 @@ def _fsync_dir(path: Path):
 def atomic_write(path: Path, write) -> None:
     """Write ``path`` atomically: ``write(fileobj)`` fills a temporary file in the same directory."""
     path = Path(path)
-    tmp = path.parent / f".{path.name}.tmp{os.getpid()}"
+    # Per thread: the signal watcher may record a stop while the main thread writes the manifest.
+    tmp = path.parent / f".{path.name}.tmp{os.getpid()}.{threading.get_ident()}"
     try:
         with open(tmp, "wb") as f:
             write(f)
@@ -64,24 +72,84 @@ def atomic_write(path: Path, write) -> None:
     _fsync_dir(path.parent)
 
 
-def atomic_write_bytes(path: Path, data: bytes) -> None:
+def file_record(data: bytes) -> dict:
+    """What a later check compares a file with: its size and sha256."""
+    return {"bytes": len(data), "sha256": hashlib.sha256(data).hexdigest()}
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> dict:
+    """Write ``data`` atomically; returns its :func:`file_record`."""
     atomic_write(path, lambda f: f.write(data))
+    return file_record(data)
 
 
-def atomic_write_json(path: Path, obj) -> None:
-    atomic_write_bytes(path, (json.dumps(obj, indent=2, sort_keys=False, default=_json_default) + "\n").encode())
+def atomic_write_json(path: Path, obj) -> dict:
+    return atomic_write_bytes(
+        path, (json.dumps(obj, indent=2, sort_keys=False, default=_json_default) + "\n").encode()
+    )
 
 
-def atomic_write_npz(path: Path, arrays: dict) -> None:
+def atomic_write_npz(path: Path, arrays: dict) -> dict:
     buf = io.BytesIO()
     np.savez(buf, **arrays)
-    atomic_write_bytes(path, buf.getvalue())
+    return atomic_write_bytes(path, buf.getvalue())
 
 
-def atomic_write_parquet(path: Path, frame) -> None:
+def atomic_write_parquet(path: Path, frame) -> dict:
     buf = io.BytesIO()
     frame.to_parquet(buf, index=False)
-    atomic_write_bytes(path, buf.getvalue())
+    return atomic_write_bytes(path, buf.getvalue())
+
+
+# ---- checks of files read back ---------------------------------------------------------------
+def check_file(path: Path, record: dict | None = None, *, deep: bool = True, rows: int | None = None) -> str | None:
+    """Why ``path`` cannot be trusted, or None when it checks out.
+
+    With a ``record`` (from the ledger or manifest) the size is compared, and with ``deep`` the
+    sha256 too. Without one (results of an older version) the file is parsed: a parquet table's
+    footer (``deep``: every column) and row count ``rows``, an npz's zip directory (``deep``: every
+    array, which checks the zip CRCs).
+    """
+    path = Path(path)
+    try:
+        size = path.stat().st_size
+    except FileNotFoundError:
+        return "missing"
+    except OSError as exc:
+        return f"unreadable ({exc.strerror or exc})"
+    if record is not None:
+        want = int(record.get("bytes", -1))
+        if size != want:
+            return f"truncated ({size} of {want} bytes)" if size < want else f"{size} bytes, expected {want}"
+        if deep and record.get("sha256"):
+            try:
+                digest = hashlib.sha256(path.read_bytes()).hexdigest()
+            except OSError as exc:
+                return f"unreadable ({exc.strerror or exc})"
+            if digest != record["sha256"]:
+                return "contents changed since written (sha256 mismatch)"
+        return None
+    try:
+        if path.suffix == ".parquet":
+            import pyarrow.parquet as pq
+
+            n = pq.read_table(path).num_rows if deep else pq.read_metadata(path).num_rows
+            if rows is not None and n != rows:
+                return f"{n} rows, expected {rows}"
+        elif path.suffix == ".npz":
+            with zipfile.ZipFile(path) as z:
+                if deep and z.testzip() is not None:
+                    return "corrupt (zip CRC mismatch)"
+            if deep:
+                with np.load(path, allow_pickle=False) as z:
+                    for k in z.files:
+                        z[k]
+        elif path.suffix == ".json":
+            json.loads(path.read_text())
+    except Exception as exc:  # any parse failure means the file is damaged
+        first = str(exc).splitlines()[0][:120] if str(exc) else ""
+        return f"unreadable ({type(exc).__name__}{': ' + first if first else ''})"
+    return None
 
 
 def _json_default(o):
@@ -92,6 +160,16 @@ def _json_default(o):
     if isinstance(o, Path):
         return str(o)
     raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+@dataclasses.dataclass
+class DirCheck:
+    """What :meth:`ResultsDir.check_done` found."""
+
+    done: dict[int, dict] = dataclasses.field(default_factory=dict)  # chunk id -> ledger entry, files intact
+    rerun: set[int] = dataclasses.field(default_factory=set)  # in the ledger, but a file of it is damaged
+    damaged: dict[str, str] = dataclasses.field(default_factory=dict)  # relative path -> problem
+    phasers: dict[int, str] = dataclasses.field(default_factory=dict)  # case id -> problem of its Phaser file
 
 
 class ResultsDir:
@@ -150,10 +228,31 @@ class ResultsDir:
             return False
         return True
 
+    def check_writable(self, what: str) -> None:
+        """UserError unless every file a run writes or appends to can be written (no work before)."""
+        try:
+            for d in (self.path, self.chunks_dir, self.phasers_dir, self.timeseries_dir):
+                if d.is_dir():
+                    probe = d / f".write_probe{os.getpid()}"
+                    probe.write_bytes(b"")
+                    probe.unlink()
+            for f in (self.ledger_path, self.path / ".lock"):  # appended to, not replaced
+                if f.exists():
+                    with open(f, "ab"):  # opening to append writes nothing
+                        pass
+        except OSError as exc:
+            raise UserError(
+                f"{what}: cannot write in results directory {self.path} ({exc.strerror or exc}); make it writable "
+                "(e.g. chmod -R u+w), or copy it somewhere writable and resume the copy"
+            ) from None
+
     # ---- lock --------------------------------------------------------------------------------
     def lock(self) -> None:
         """Hold an exclusive flock on DIR/.lock for this process (released at exit or kill)."""
-        fd = os.open(self.path / ".lock", os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fd = os.open(self.path / ".lock", os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as exc:
+            raise UserError(f"cannot write {self.path / '.lock'} ({exc.strerror or exc}); is {self.path} writable?") from None
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:
@@ -208,13 +307,78 @@ class ResultsDir:
             f.flush()
             os.fsync(f.fileno())
 
-    def done_chunks(self) -> dict[int, dict]:
-        """Ledger entries by chunk id whose chunk file exists (last entry wins)."""
-        done = {}
+    def done_chunks(self, deep: bool = False) -> dict[int, dict]:
+        """Ledger entries by chunk id whose files check out (last entry wins)."""
+        return self.check_done(deep=deep).done
+
+    def check_done(self, *, deep: bool, expected=None) -> DirCheck:
+        """Check the files of every chunk in the ledger (see :class:`DirCheck`).
+
+        ``deep``: compare checksums (resume, report); otherwise sizes only (status).
+        ``expected(entry)``: relative paths of time series a ledger line of an older version did
+        not record (resume knows them from the sweep).
+        """
+        last: dict[int, dict] = {}
         for entry in self.read_ledger():
-            if self.chunk_path(int(entry["chunk"])).is_file():
-                done[int(entry["chunk"])] = entry
-        return done
+            last[int(entry["chunk"])] = entry
+        out = DirCheck()
+        seen: dict[str, str | None] = {}
+
+        def check(rel: str, record, rows=None) -> str | None:
+            if rel not in seen:
+                seen[rel] = check_file(self.path / rel, record, deep=deep, rows=rows)
+                if seen[rel] is not None:
+                    out.damaged[rel] = seen[rel]
+            return seen[rel]
+
+        for cid, entry in sorted(last.items()):
+            files = entry.get("files") or {}
+            table = self.relative(self.chunk_path(cid))
+            bad = check(table, files.get(table), rows=int(entry.get("trials", -1)) if table not in files else None)
+            for rel, record in files.items():
+                if rel == table:
+                    continue
+                problem = check(rel, record)
+                if problem is None:
+                    continue
+                if rel.startswith("phasers/"):
+                    out.phasers[int(Path(rel).stem.split("_")[1])] = problem
+                else:
+                    bad = bad or problem
+            if expected is not None and not files:
+                for rel in expected(entry):
+                    bad = check(rel, None) or bad
+            if bad is None:
+                out.done[cid] = entry
+            else:
+                out.rerun.add(cid)
+        return out
+
+    def check_phaser(self, case_id: int, deep: bool = True) -> str | None:
+        """Why the Phaser file of ``case_id`` is unusable (None: fine or not written yet)."""
+        path = self.phaser_path(case_id)
+        if not path.exists():
+            return None
+        problem = check_file(path, None, deep=deep)
+        if problem is None and deep:
+            from segwalk_mjx.metrics.phaser import Phaser
+
+            try:
+                with np.load(path, allow_pickle=False) as z:
+                    data = {k: z[k] for k in z.files}
+                if not bool(data.get("failed", False)):
+                    Phaser.from_dict(data)
+            except Exception as exc:
+                return f"not a Phaser ({type(exc).__name__})"
+        return problem
+
+    def check_table(self, manifest: dict, deep: bool = True) -> str | None:
+        """Why ``trials.parquet`` of a complete run cannot be trusted (None: it checks out)."""
+        results = manifest.get("results") or {}
+        return check_file(self.trials_path, results.get("table"), deep=deep, rows=results.get("trials"))
+
+    def relative(self, path) -> str:
+        return Path(path).relative_to(self.path).as_posix()
 
     # ---- files -------------------------------------------------------------------------------
     def chunk_path(self, chunk_id: int) -> Path:
@@ -226,10 +390,9 @@ class ResultsDir:
     def timeseries_path(self, trial_id: int) -> Path:
         return self.timeseries_dir / f"trial_{trial_id:06d}.npz"
 
-    def write_chunk(self, chunk_id: int, frame) -> Path:
-        path = self.chunk_path(chunk_id)
-        atomic_write_parquet(path, frame)
-        return path
+    def write_chunk(self, chunk_id: int, frame) -> dict:
+        """Write a chunk's rows; returns the file record for its ledger line."""
+        return atomic_write_parquet(self.chunk_path(chunk_id), frame)
 
 
 def now_iso() -> str:

@@ -1,0 +1,285 @@
+"""What a sweep will cost, before it runs: env-steps, chunks, files, disk, time, memory per chunk.
+
+Everything is computed from counts (O(number of segment counts), whatever the number of trials).
+
+Time comes from the recorded benchmarks, ``docs/bench/*.json`` (written by ``segwalk bench``;
+``$SEGWALK_BENCH_DIR`` points elsewhere): the engine row (a) of the device kind asked for, at
+the robot length nearest the sweep's (log-log interpolation between two lengths, flagged when
+extrapolated) and at the largest benchmarked batch not above the chunk size. A chunk smaller
+than every benchmarked batch is assumed to run proportionally slower (pessimistic on GPUs,
+where small batches are latency-bound). Compile time is added once per segment count.
+
+Disk sizes are per-file constants measured on a results directory of this version (3-segment
+robot): a chunk table is ~26 kB of schema plus ~315 B per trial; a kept time series is
+~8.5 kB plus 65 B per segment and 13 B per observation sample; a Phaser ~5.3 kB.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import glob
+import json
+import math
+import os
+from pathlib import Path
+
+TABLE_FILE_BYTES, TABLE_ROW_BYTES = 26_000, 315
+SERIES_FILE_BYTES, SERIES_SEGMENT_SAMPLE_BYTES, SERIES_SAMPLE_BYTES = 8_500, 65, 13
+PHASER_BYTES = 5_300
+LEDGER_LINE_BYTES, LEDGER_FILE_BYTES = 200, 110
+
+# Warn above these (a sweep that size is more likely a typo than a plan).
+WARN_SECONDS = 7 * 86400
+WARN_FILES = 100_000
+WARN_DISK_BYTES = 100e9
+WARN_PADDING = 0.5
+WARN_MEMORY_FRACTION = 0.8
+
+
+def bench_dir() -> Path:
+    return Path(os.environ.get("SEGWALK_BENCH_DIR") or Path(__file__).resolve().parents[2] / "docs" / "bench")
+
+
+@dataclasses.dataclass(frozen=True)
+class EngineRate:
+    platform: str  # "cpu" | "gpu"
+    device: str
+    host_cpus: int | None
+    n_segments: int
+    batch: int
+    steps_per_s: float
+    compile_s: float | None
+    bytes_per_env: float | None
+    seconds: float  # simulated per trial in the benchmark
+    source: str
+
+
+def load_rates(folder: Path | None = None) -> list[EngineRate]:
+    """Engine rows of every benchmark record in ``folder`` (unreadable records are skipped)."""
+    out = []
+    for path in sorted(glob.glob(str(Path(folder or bench_dir()) / "*.json"))):
+        try:
+            rec = json.loads(Path(path).read_text())
+            platform = "cpu" if str(rec.get("platform", "")).lower() == "cpu" else "gpu"
+            for row in rec.get("rows", []):
+                if row.get("row") != "a_engine" or not row.get("steps_per_s"):
+                    continue
+                out.append(
+                    EngineRate(
+                        platform=platform,
+                        device=str(rec.get("device", platform)),
+                        host_cpus=rec.get("host_cpus"),
+                        n_segments=int(row["n_segments"]),
+                        batch=int(row["batch"]),
+                        steps_per_s=float(row["steps_per_s"]),
+                        compile_s=row.get("compile_s"),
+                        bytes_per_env=row.get("peak_bytes_per_env"),
+                        seconds=float((rec.get("settings") or {}).get("seconds", 1.0)),
+                        source=f"docs/bench/{Path(path).name}",
+                    )
+                )
+        except (OSError, ValueError, KeyError, TypeError):
+            continue
+    return out
+
+
+@dataclasses.dataclass
+class Group:
+    n_segments: int
+    chunks: int
+    trials: int
+    steps_per_trial: int
+    samples_per_trial: int
+
+
+@dataclasses.dataclass
+class Cost:
+    groups: list[Group]
+    chunk_size: int
+    env_steps: int  # simulated, padding included
+    env_steps_real: int
+    chunks: int
+    files: int
+    disk_bytes: float
+
+    @property
+    def padding(self) -> float:
+        return 1.0 - self.env_steps_real / self.env_steps if self.env_steps else 0.0
+
+
+def estimate(sweep) -> Cost:
+    groups = []
+    counts = sweep.chunk_counts()
+    for n in sweep.groups():
+        cfg = sweep.sim_config(n)
+        trials = sum(c.trials for c in sweep.cases if c.n_segments == n)
+        groups.append(Group(n, counts[n], trials, cfg.n_steps, cfg.n_samples))
+    cs = sweep.chunk_size
+    env_steps = sum(g.chunks * cs * g.steps_per_trial for g in groups)
+    real = sum(g.trials * g.steps_per_trial for g in groups)
+    n_chunks = sum(g.chunks for g in groups)
+    n_cases = len(sweep.cases)
+    keep = min(sweep.output["timeseries_trials"], sweep.trials)
+    every = sweep.output["timeseries_every"]
+    series = 0.0
+    for g in groups:
+        cases = sum(c.n_segments == g.n_segments for c in sweep.cases)
+        samples = math.ceil(g.samples_per_trial / every)
+        per = SERIES_FILE_BYTES + samples * (SERIES_SEGMENT_SAMPLE_BYTES * g.n_segments + SERIES_SAMPLE_BYTES)
+        series += cases * keep * per
+    tables = n_chunks * TABLE_FILE_BYTES + 2 * sweep.n_trials * TABLE_ROW_BYTES + TABLE_FILE_BYTES  # + trials.parquet
+    ledger = n_chunks * LEDGER_LINE_BYTES + (n_chunks + n_cases * keep) * LEDGER_FILE_BYTES
+    disk = tables + series + n_cases * PHASER_BYTES + ledger
+    files = n_chunks + n_cases * keep + n_cases + 1
+    return Cost(groups, cs, env_steps, real, n_chunks, files, disk)
+
+
+@dataclasses.dataclass
+class TimeEstimate:
+    platform: str
+    device: str
+    seconds: float
+    compile_s: float
+    detail: str
+    bytes_per_chunk: float | None
+
+
+def _rate_for(rates: list[EngineRate], n: int, batch: int) -> tuple[float, EngineRate, str]:
+    """(env-steps/s, the row it came from, how it was derived) for ``n`` segments at ``batch``."""
+    by_n: dict[int, EngineRate] = {}
+    for r in rates:
+        best = by_n.get(r.n_segments)
+        # Prefer the largest batch not above the chunk size, else the smallest batch.
+        key = (r.batch <= batch, r.batch if r.batch <= batch else -r.batch)
+        if best is None or key > (best.batch <= batch, best.batch if best.batch <= batch else -best.batch):
+            by_n[r.n_segments] = r
+
+    def at_batch(r: EngineRate) -> float:
+        return r.steps_per_s * (batch / r.batch if batch < r.batch else 1.0)
+
+    notes = []
+    ns = sorted(by_n)
+    if n in by_n:
+        row = by_n[n]
+        rate = at_batch(row)
+    elif len(ns) == 1:
+        row = by_n[ns[0]]
+        rate = at_batch(row) * ns[0] / n  # cost per step taken proportional to length
+        notes.append(f"scaled from {ns[0]} segments")
+    else:
+        lo = max([m for m in ns if m < n], default=ns[0])
+        hi = min([m for m in ns if m > n], default=ns[-1])
+        if lo == hi:
+            lo, hi = (ns[0], ns[1]) if n < ns[0] else (ns[-2], ns[-1])
+        a, b = by_n[lo], by_n[hi]
+        slope = math.log(at_batch(b) / at_batch(a)) / math.log(hi / lo)
+        row = a if abs(n - lo) <= abs(n - hi) else b
+        rate = at_batch(a) * (n / lo) ** slope
+        notes.append(f"{'interpolated' if lo < n < hi else 'extrapolated'} from {lo} and {hi} segments")
+    if batch < row.batch:
+        notes.append(f"scaled down from batch {row.batch}: an upper bound on time")
+    return rate, row, ", ".join(notes)
+
+
+def time_estimates(sweep, cost: Cost, platform: str | None = None, rates=None) -> list[TimeEstimate]:
+    """One estimate per device kind with a benchmark (or only ``platform``: "cpu" | "gpu")."""
+    rates = load_rates() if rates is None else rates
+    out = []
+    for plat in ("cpu", "gpu") if platform is None else (platform,):
+        mine = [r for r in rates if r.platform == plat]
+        if not mine:
+            continue
+        total = compile_s = 0.0
+        parts, sources = [], []
+        bytes_per_chunk = None
+        for g in cost.groups:
+            rate, row, how = _rate_for(mine, g.n_segments, cost.chunk_size)
+            total += g.chunks * cost.chunk_size * g.steps_per_trial / rate
+            compile_s += float(row.compile_s or 0.0)
+            parts.append(f"{g.n_segments} seg {rate:.3g} env-steps/s" + (f" ({how})" if how else ""))
+            sources.append(row.source)
+            per_env = [r.bytes_per_env for r in rates if r.bytes_per_env and r.n_segments == row.n_segments]
+            if per_env:
+                # The benchmark's per-env peak holds its own observation record; add the rest.
+                extra = g.samples_per_trial * max(0.0, 1.0 - row.seconds / sweep.duration_s)
+                b = cost.chunk_size * (per_env[0] + extra * (SERIES_SEGMENT_SAMPLE_BYTES * g.n_segments + 13))
+                bytes_per_chunk = max(bytes_per_chunk or 0.0, b)
+        device = mine[0].device + (f", {mine[0].host_cpus} cores" if plat == "cpu" and mine[0].host_cpus else "")
+        detail = "; ".join(parts) + "; " + ", ".join(sorted(set(sources)))
+        out.append(TimeEstimate(plat, device, total + compile_s, compile_s, detail, bytes_per_chunk))
+    return out
+
+
+def fmt_duration(seconds: float) -> str:
+    if seconds < 90:
+        return f"{seconds:.0f} s"
+    if seconds < 5400:
+        return f"{seconds / 60:.0f} min"
+    if seconds < 2 * 86400:
+        return f"{seconds / 3600:.1f} h"
+    if seconds < 365 * 86400:
+        return f"{seconds / 86400:.0f} days"
+    return f"{seconds / (365 * 86400):.1f} years"
+
+
+def fmt_bytes(n: float) -> str:
+    for unit, size in (("TB", 1e12), ("GB", 1e9), ("MB", 1e6), ("kB", 1e3)):
+        if n >= size:
+            return f"{n / size:.3g} {unit}"
+    return f"{n:.0f} B"
+
+
+def _memory_of(platform: str) -> float | None:
+    if platform == "gpu":
+        return 80e9  # the benchmarked H100
+    try:
+        return float(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"))
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def report(sweep, platform: str | None = None, rates=None) -> tuple[list[str], list[str]]:
+    """(lines for ``validate``, warnings) about what ``sweep`` will cost."""
+    cost = estimate(sweep)
+    lines = [
+        f"  cost: {cost.env_steps:.3g} env-steps"
+        + (f" ({cost.padding:.0%} of them padding)" if cost.padding >= 0.005 else "")
+        + f" in {cost.chunks} chunks; {cost.files} files, ~{fmt_bytes(cost.disk_bytes)} on disk",
+    ]
+    warnings = []
+    estimates = time_estimates(sweep, cost, platform, rates)
+    if not estimates:
+        lines.append(
+            f"  time: no benchmark record for {platform or 'any device'} in {bench_dir()} (write one with segwalk bench)"
+        )
+    for e in estimates:
+        lines.append(
+            f"  time on {e.platform} ({e.device}): ~{fmt_duration(e.seconds)} incl. ~{fmt_duration(e.compile_s)}"
+            f" compile ({e.detail})"
+        )
+        if e.bytes_per_chunk:
+            lines.append(f"  memory on {e.platform}: ~{fmt_bytes(e.bytes_per_chunk)} per chunk of {cost.chunk_size}")
+            limit = _memory_of(e.platform)
+            if limit and e.bytes_per_chunk > WARN_MEMORY_FRACTION * limit:
+                warnings.append(
+                    f"a chunk of {cost.chunk_size} trials needs ~{fmt_bytes(e.bytes_per_chunk)} on {e.platform} "
+                    f"(about {fmt_bytes(limit)} there); lower sweep.chunk_size"
+                )
+    if estimates and all(e.seconds > WARN_SECONDS for e in estimates):
+        fastest = min(estimates, key=lambda e: e.seconds)
+        warnings.append(
+            f"{sweep.n_trials} trials ({cost.env_steps:.3g} env-steps) take ~{fmt_duration(fastest.seconds)} even on "
+            f"{fastest.platform}; check sweep.trials, the grid and sweep.duration_s"
+        )
+    if cost.files > WARN_FILES:
+        warnings.append(f"the results directory will hold {cost.files} files; raise sweep.chunk_size or lower trials")
+    if cost.disk_bytes > WARN_DISK_BYTES:
+        warnings.append(
+            f"the results need ~{fmt_bytes(cost.disk_bytes)} of disk; lower output.timeseries_trials or trials"
+        )
+    if cost.padding > WARN_PADDING:
+        warnings.append(
+            f"{cost.padding:.0%} of the simulated trials are padding (sweep.chunk_size={cost.chunk_size} is larger "
+            "than the trials of a segment count); lower sweep.chunk_size"
+        )
+    return lines, warnings
