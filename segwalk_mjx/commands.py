@@ -28,11 +28,30 @@ def cmd_bench(args) -> int:
 
 
 # ---- render -------------------------------------------------------------------------------------
+MAX_TRIAL_ID = 2**32 - 1  # trial keys fold in a uint32
+
+
+def _check_output_file(option: str, out) -> None:
+    """UserError unless ``out`` can be created: checked before any simulation."""
+    import os
+
+    path = pathlib.Path(out)
+    if path.is_dir():
+        raise UserError(f"{option} {out}: is a directory; give a file name")
+    parent = path.parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if not parent.is_dir():
+        raise UserError(f"{option} {out}: cannot create it, {parent} is a file")
+    if not os.access(parent, os.W_OK | os.X_OK) or (path.exists() and not os.access(path, os.W_OK)):
+        raise UserError(f"{option} {out}: cannot write there ({parent} is not writable)")
+
+
 def _args_render(p: argparse.ArgumentParser):
     p.add_argument(
         "results_dir", nargs="?", help="a sweep results directory (omit to render from --segments/--terrain)"
     )
-    p.add_argument("--trial", type=int, default=0, help="trial_id to re-simulate")
+    p.add_argument("--trial", type=int, default=0, help=f"trial_id to re-simulate, in [0, {MAX_TRIAL_ID}]")
     p.add_argument("--out", required=True, help="video file, .mp4 or .gif")
     p.add_argument("--segments", type=int, default=3, help="without a results dir: robot length")
     p.add_argument("--terrain", default="flat", help="without a results dir: floating|flat|rough|hill|stairs")
@@ -51,14 +70,27 @@ def _trial_from_results(results_dir: str, trial_id: int):
     from segwalk_mjx.model.builder import PhysicsConfig
 
     root = pathlib.Path(results_dir)
+    if not root.is_dir():
+        raise UserError(f"{results_dir}: not a directory; give a results directory of `segwalk run`")
     table = root / "trials.parquet"
     if not table.exists():
         chunks = sorted((root / "chunks").glob("*.parquet"))
+        if not chunks and not (root / "manifest.json").is_file():
+            raise UserError(f"{results_dir}: no manifest.json and no trials.parquet: not a segwalk results directory")
         if not chunks:
-            raise UserError(f"{results_dir}: no trials.parquet and no finished chunks: run or resume the sweep first")
-        df = pd.concat([pd.read_parquet(c) for c in chunks])
+            raise UserError(f"{results_dir}: no finished chunk yet; continue the sweep with `segwalk resume {results_dir}`")
+        paths = chunks
     else:
-        df = pd.read_parquet(table)
+        paths = [table]
+    frames = []
+    for path in paths:
+        try:
+            frames.append(pd.read_parquet(path))
+        except Exception as exc:
+            raise UserError(
+                f"{path} is damaged ({type(exc).__name__}); `segwalk resume {results_dir}` re-runs or rebuilds it"
+            ) from None
+    df = pd.concat(frames)
     rows = df[df["trial_id"] == trial_id]
     if rows.empty:
         raise UserError(
@@ -81,6 +113,14 @@ def cmd_render(args) -> int:
 
     if not str(args.out).lower().endswith((".mp4", ".gif")):
         raise UserError(f"--out {args.out}: must end in .mp4 or .gif")
+    _check_output_file("--out", args.out)
+    if not 0 <= args.trial <= MAX_TRIAL_ID:
+        raise UserError(f"--trial {args.trial} outside allowed range: integers in [0, {MAX_TRIAL_ID}]")
+    for name, lo in (("width", 16), ("height", 16), ("frame_every", 1)):
+        if getattr(args, name) < lo:
+            raise UserError(f"--{name.replace('_', '-')}={getattr(args, name)} outside allowed range: integers >= {lo}")
+    if not 0 < args.seconds <= 120:
+        raise UserError(f"--seconds {args.seconds} outside (0, 120]")
     if args.results_dir:
         n, terrain_name, seed, params, physics = _trial_from_results(args.results_dir, args.trial)
     else:
@@ -88,9 +128,9 @@ def cmd_render(args) -> int:
             raise UserError(f"--terrain {args.terrain!r} not in {TERRAIN_NAMES}")
         if not 2 <= args.segments <= 32:
             raise UserError(f"--segments {args.segments} outside [2, 32]")
+        if not 0 <= args.seed <= MAX_TRIAL_ID:
+            raise UserError(f"--seed {args.seed} outside allowed range: integers in [0, {MAX_TRIAL_ID}]")
         n, terrain_name, seed, params, physics = args.segments, args.terrain, args.seed, None, None
-    if not 0 < args.seconds <= 120:
-        raise UserError(f"--seconds {args.seconds} outside (0, 120]")
     path = render.render_trial(
         n,
         terrain_name,
@@ -115,14 +155,53 @@ def _args_report(p: argparse.ArgumentParser):
 
 
 def cmd_report(args) -> int:
+    from segwalk_mjx.sweep.store import ResultsDir, check_file
+
     root = pathlib.Path(args.results_dir)
-    if not (root / "trials.parquet").exists():
-        raise UserError(f"{root}: no trials.parquet; finish the sweep first (segwalk resume {root})")
+    store = ResultsDir(root)
+    if not root.is_dir():
+        raise UserError(f"report: {root} is not a directory; give a results directory of `segwalk run`")
+    if not store.has_manifest():
+        if not store.trials_path.is_file():
+            raise UserError(
+                f"report: {root} holds no manifest.json and no trials.parquet: not a segwalk results directory "
+                f"(`segwalk run SWEEP.toml --out {root}` makes one)"
+            )
+        why = check_file(store.trials_path, None, deep=True)
+        damaged = {} if why is None else {store.relative(store.trials_path): why}
+        if damaged:  # without a manifest nothing can rebuild it
+            raise UserError(f"report: {store.trials_path}: {why}")
+    else:
+        manifest = store.read_manifest()
+        if manifest.get("status") != "complete":
+            raise UserError(f"report: the sweep in {root} is not finished; continue it with `segwalk resume {root}`")
+        damaged = _damaged_for_report(store, manifest)
+    if damaged:
+        raise UserError(
+            [f"report: {store.path / rel}: {why}" for rel, why in damaged.items()]
+            + [f"report: `segwalk resume {root}` re-runs or rebuilds the damaged files"]
+        )
+    store.check_writable("report")
     from segwalk_mjx.report.report import write_report
 
     path = write_report(root)
     print(f"wrote {path}")
     return 0
+
+
+def _damaged_for_report(store, manifest: dict) -> dict[str, str]:
+    """Damaged files among those the report reads: the table, the Phasers, the time series."""
+    check = store.check_done(deep=True)
+    damaged = {rel: why for rel, why in check.damaged.items() if not rel.startswith("chunks/")}
+    why = store.check_table(manifest, deep=True)
+    if why is not None:
+        damaged[store.relative(store.trials_path)] = why
+    for path in sorted(store.phasers_dir.glob("case_*.npz")):
+        rel = store.relative(path)
+        why = rel not in damaged and store.check_phaser(int(path.stem.split("_")[1]))
+        if why:
+            damaged[rel] = why
+    return damaged
 
 
 register(Command("bench", "throughput of the engine vs bare mjx.step vs CPU MuJoCo", _args_bench, cmd_bench))

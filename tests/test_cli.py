@@ -326,3 +326,113 @@ def test_registration_table():
         assert cli.main(["hello"]) == 0
     finally:
         cli.COMMANDS.remove(extra)
+
+
+def test_render_checks_its_arguments_before_simulating(capsys, tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    cases = [
+        (["--out", blocker / "video.mp4"], f"{blocker} is a file"),
+        (["--out", tmp_path / "a" / "b.gif", "--trial", -1], "--trial -1 outside allowed range: integers in [0, 4294967295]"),
+        (["--out", tmp_path / "v.gif", "--trial", 2**32], "--trial 4294967296 outside allowed range"),
+        (["--out", tmp_path / "v.gif", "--width", 0], "--width=0 outside allowed range"),
+        (["--out", tmp_path / "v.gif", "--seed", -3], "--seed -3 outside allowed range"),
+        (["--out", tmp_path / "v.gif", "--segments", 1], "--segments 1 outside [2, 32]"),
+        (["--out", tmp_path / "v.gif", "--seconds", 0], "--seconds 0.0 outside (0, 120]"),
+        ([blocker, "--out", tmp_path / "v.gif"], "not a directory"),
+    ]
+    for args, message in cases:
+        t = time.time()
+        code, out, err = segwalk(capsys, "render", *args)
+        assert code == 2 and out == "", (args, err)
+        assert message in err and err.count("\n") == 1, (args, err)
+        assert time.time() - t < 5  # nothing was simulated
+    assert not (tmp_path / "a").exists() and not (tmp_path / "v.gif").exists()
+
+
+def test_report_outside_a_results_dir_advises_no_resume(capsys, tmp_path, good):
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    afile = tmp_path / "file"
+    afile.write_text("x")
+    for target, message in ((empty, "not a segwalk results directory"), (afile, "is not a directory")):
+        code, out, err = segwalk(capsys, "report", target)
+        assert code == 2 and out == "" and message in err, err
+        assert "resume" not in err and err.count("\n") == 1, err
+    # An unfinished run: resume is the way on.
+    started_dir(tmp_path / "res", good)
+    code, _, err = segwalk(capsys, "report", tmp_path / "res")
+    assert code == 2 and "not finished" in err and f"segwalk resume {tmp_path / 'res'}" in err, err
+
+
+def _unprivileged(tmp_root: Path):
+    """A prefix that runs a command where directory permissions apply (root ignores them)."""
+    import os
+    import shutil
+    import subprocess
+
+    if os.geteuid() != 0:
+        return []
+    prefix = ["setpriv", "--reuid=65534", "--regid=65534", "--clear-groups"]
+    if not shutil.which("setpriv") or subprocess.run([*prefix, "true"]).returncode != 0:
+        pytest.skip("running as root without setpriv: directory permissions cannot be tested")
+    return prefix
+
+
+def test_resume_in_a_read_only_dir(tmp_path, good):
+    import os
+    import stat
+    import subprocess
+    import sys
+    import tempfile
+
+    # World-readable place: the unprivileged user must reach it (pytest's tmp dirs are 0700).
+    root = Path(tempfile.mkdtemp(prefix="segwalk_ro_"))
+    try:
+        os.chmod(root, 0o755)
+        sweep = root / "s.toml"
+        sweep.write_text(GOOD)
+        store = started_dir(root / "res", sweep)
+        before = {p: p.stat().st_mtime_ns for p in store.path.rglob("*")}
+        for p in [store.path, *store.path.rglob("*")]:
+            mode = p.stat().st_mode
+            os.chmod(p, (mode | stat.S_IRGRP | stat.S_IROTH | (stat.S_IXGRP | stat.S_IXOTH if p.is_dir() else 0)) & ~0o222)
+        env = {**os.environ, "JAX_PLATFORMS": "cpu", "SEGWALK_CACHE_DIR": str(root / "cache"), "HOME": str(root)}
+        res = subprocess.run(
+            [*_unprivileged(root), sys.executable, "-m", "segwalk_mjx.cli", "resume", str(store.path)],
+            capture_output=True,
+            text=True,
+            env=env,
+            cwd=str(root),
+        )
+        assert res.returncode == 2, res.stderr
+        assert res.stderr.count("\n") == 1 and "cannot write in results directory" in res.stderr, res.stderr
+        assert "chmod" in res.stderr and "Traceback" not in res.stderr
+        assert {p: p.stat().st_mtime_ns for p in store.path.rglob("*")} == before
+    finally:
+        for p in [root, *root.rglob("*")]:
+            os.chmod(p, 0o755 if p.is_dir() else 0o644)
+        import shutil
+
+        shutil.rmtree(root)
+
+
+def test_validate_prints_the_cost(capsys, good):
+    code, out, err = segwalk(capsys, "validate", good)
+    assert code == 0 and err == "", err
+    # 2 cases x 3 trials, chunks of 2 (calibration blocks of 3 streamed): 3 chunks x 2 x 2000 steps.
+    assert "cost: 1.2e+04 env-steps in 3 chunks" in out, out
+    assert "on disk" in out
+    assert "time on cpu" in out and "docs/bench/cpu" in out
+    assert "time on gpu (NVIDIA H100" in out and "docs/bench/h100_3seg_rough.json" in out
+    code, out, _ = segwalk(capsys, "validate", good, "--device", "cpu")
+    assert "time on cpu" in out and "time on gpu" not in out
+
+
+def test_validate_warns_on_absurd_sizes(capsys, good):
+    code, out, err = segwalk(capsys, "validate", good, "--trials", 10_000_000, "--chunk-size", 4)
+    assert code == 0  # valid, but:
+    assert "warning:" in err and "take ~" in err and ("days" in err or "years" in err), err
+    assert "files" in err
+    code, _, err = segwalk(capsys, "validate", good, "--chunk-size", 4096)
+    assert code == 0 and "padding" in err, err

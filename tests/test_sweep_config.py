@@ -239,3 +239,93 @@ def test_bad_toml_and_missing_file(tmp_path):
     with pytest.raises(UserError) as info:
         load_sweep(tmp_path / "missing.toml")
     assert "cannot read sweep file" in info.value.messages[0]
+
+
+# ---- size: lazy counts, bounded validation -------------------------------------------------------
+@pytest.mark.parametrize("segments", [[3], [3, 4]])
+@pytest.mark.parametrize("terrains", [["flat"], ["flat", "rough", "hill"]])
+def test_chunk_count_matches_the_layout(segments, terrains):
+    """Sweep.n_chunks() counts what chunks() builds, without building it."""
+    from segwalk_mjx.sweep.config import _group_chunk_count, _group_layout
+
+    for trials in (1, 2, 5, 8, 13):
+        for m in (1, 3, 5, 8):
+            for cs in (1, 2, 3, 4, 5, 7, 8, 16, 50):
+                s = make(
+                    {
+                        "sweep": {"trials": trials, "chunk_size": cs},
+                        "robot": {"segments": segments},
+                        "terrain": {"kinds": terrains},
+                        "metrics": {"calibration_trials": m},
+                    }
+                )
+                counted = s.n_chunks()
+                assert counted == len(s.chunks()), (trials, m, cs)
+                assert s.chunk_counts() == {n: sum(c.n_segments == n for c in s.chunks()) for n in s.groups()}
+                mm = min(m, trials)
+                for n in s.groups():
+                    cases = [c for c in s.cases if c.n_segments == n]
+                    assert _group_chunk_count(cases, mm, cs) == len(_group_layout(cases, mm, cs))
+
+
+def test_validate_of_the_largest_sweep_stays_small():
+    """10^8 trials (the cap) validate in seconds and a few MB (was 11 GB and a MemoryError)."""
+    import time
+    import tracemalloc
+
+    from segwalk_mjx.sweep import cost
+    from segwalk_mjx.sweep.config import MAX_TRIALS_TOTAL
+
+    data = {
+        "sweep": {"trials": MAX_TRIALS_TOTAL // 2, "chunk_size": 256},
+        "terrain": {"kinds": ["flat", "rough"]},
+        "params": {"t_fall": {"uniform": [0.05, 0.2]}, "psi_thres": {"uniform": [0.3, 0.5]}},
+    }
+    tracemalloc.start()
+    t = time.time()
+    try:
+        s = make(data)
+        text = s.summary()
+        lines, warnings = cost.report(s)
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert time.time() - t < 20
+    assert peak < 50e6, peak
+    assert s.n_trials == MAX_TRIALS_TOTAL and f"total trials {MAX_TRIALS_TOTAL}" in text
+    assert f"chunks {-(-MAX_TRIALS_TOTAL // 256)}" in text  # no calibration gaps: chunks are full
+    assert any("years" in w or "days" in w for w in warnings), warnings
+    assert any("files" in w for w in warnings), warnings
+
+
+def test_large_sweeps_check_uniform_ranges_at_their_ends():
+    from segwalk_mjx.sweep.config import MAX_TRIALS_DRAW_CHECK
+
+    big = {"sweep": {"trials": MAX_TRIALS_DRAW_CHECK + 1}}
+    ok = make({**big, "params": {"psi_max": 0.6, "psi_thres": {"uniform": [0.3, 0.6]}}})  # draws are < 0.6
+    assert ok.n_trials == MAX_TRIALS_DRAW_CHECK + 1
+    msgs = errors_of({**big, "params": {"psi_max": [0.4, 0.6], "psi_thres": {"uniform": [0.3, 0.5]}}})
+    assert len(msgs) == 1, msgs
+    assert msgs[0].startswith("params.psi_thres=0.5 (case 0: segments=3, terrain=flat, psi_max=0.4, a uniform")
+    assert "(-psi_max, psi_max)" in msgs[0] and "drop_invalid_cases" in msgs[0]
+    # Small sweeps still check the actual draws, trial by trial.
+    msgs = errors_of({"sweep": {"trials": 50}, "params": {"psi_max": 0.4, "psi_thres": {"uniform": [0.3, 0.5]}}})
+    assert msgs[0].startswith("params.psi_thres=") and "(trial_id " in msgs[0]
+
+
+def test_too_many_cases_is_an_error():
+    from segwalk_mjx.sweep.config import MAX_CASES
+
+    msgs = errors_of(
+        {"sweep": {"trials": 1}, "params": {"t_rise": {"range": [0.0, 1.0], "n": 1000}, "t_fall": {"range": [0.0, 1.0], "n": 101}}}
+    )
+    assert len(msgs) == 1 and f"more than the allowed {MAX_CASES}" in msgs[0]
+    assert "1000 t_rise" in msgs[0] and "101 t_fall" in msgs[0]
+
+
+def test_sweep_file_not_utf8(tmp_path):
+    path = tmp_path / "bad.toml"
+    path.write_bytes(b"[sweep]\nname = \"\xff\"\n")
+    with pytest.raises(UserError) as info:
+        load_sweep(path)
+    assert "is not UTF-8 text (byte 0xff at offset 16)" in info.value.messages[0]

@@ -240,9 +240,15 @@ def test_kill_and_resume(env, workdir, run4):
     again = segwalk(env, *run_cmd(workdir, out, 4, sweep_file))
     assert again.returncode == 2 and "segwalk resume" in again.stderr
 
+    # A chunk table cut short after the kill (the issue's repro): named, re-run, no dead end.
+    damage(out / "chunks" / "chunk_00000.parquet", 13317)
+    st = segwalk(env, "status", out)
+    assert f"chunks {done - 1}/" in st.stdout and "damaged: chunks/chunk_00000.parquet: truncated" in st.stdout
+
     res = segwalk(env, "resume", out, "--no-progress")
     assert res.returncode == 0, res.stderr
-    assert f"{done} of {manifest['counts']['chunks']} chunks done" in res.stderr
+    assert f"damaged: {out / 'chunks' / 'chunk_00000.parquet'}: truncated (13317 of " in res.stderr
+    assert f"{done - 1} of {manifest['counts']['chunks']} chunks done" in res.stderr
     resumed = table(out)
     assert resumed["trial_id"].is_unique and len(resumed) == N_TRIALS
     pd.testing.assert_frame_equal(resumed, table(run4[0]), check_exact=True)
@@ -250,3 +256,136 @@ def test_kill_and_resume(env, workdir, run4):
     assert manifest["status"] == "complete" and len(manifest["sessions"]) == 2
     entries = [json.loads(line) for line in ledger.read_text().splitlines()]
     assert sorted(e["chunk"] for e in entries) == list(range(manifest["counts"]["chunks"]))
+
+
+def damage(path, size=None):
+    """Cut a file short, as a full disk or a copy cut off would (``truncate -s``)."""
+    with open(path, "r+b") as f:
+        f.truncate(path.stat().st_size // 2 if size is None else size)
+
+
+def test_damaged_files_are_named_and_rerun(env, workdir, run4):
+    """Every file of a results directory is checked when read: a truncated chunk table, Phaser,
+    time series and trials.parquet are each reported by name, and one resume repairs them all
+    to the very results of the undamaged run (this resume used to fail with ArrowInvalid for ever)."""
+    import shutil
+
+    ref = run4[0]
+    out = workdir / "damaged"
+    shutil.copytree(ref, out)
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["counts"]["chunks"] > 3
+    damage(out / "chunks" / "chunk_00003.parquet", 13317)  # the issue's repro
+    damage(out / "phasers" / "case_000001.npz")
+    damage(out / "timeseries" / "trial_000017.npz")
+    damage(out / "trials.parquet")
+    names = [
+        "chunks/chunk_00003.parquet",
+        "phasers/case_000001.npz",
+        "timeseries/trial_000017.npz",
+        "trials.parquet",
+    ]
+
+    st = segwalk(env, "status", out)
+    assert st.returncode == 0, st.stderr
+    assert "complete but damaged" in st.stdout and f"segwalk resume {out}" in st.stdout
+    for name in names:
+        assert f"damaged: {name}: " in st.stdout, (name, st.stdout)
+    st = segwalk(env, "status", out, "--json")
+    assert sorted(json.loads(st.stdout)["damaged"]) == sorted(names)
+
+    rep = segwalk(env, "report", out)
+    assert rep.returncode == 2 and "Traceback" not in rep.stderr
+    for name in names[1:]:  # what the report reads
+        assert str(out / name) in rep.stderr, rep.stderr
+    assert f"segwalk resume {out}" in rep.stderr
+
+    res = segwalk(env, "resume", out, "--no-progress")
+    assert res.returncode == 0, res.stderr
+    for name in names:
+        assert f"damaged: {out / name}: " in res.stderr, (name, res.stderr)
+    pd.testing.assert_frame_equal(table(out), table(ref), check_exact=True)
+    for name in names[1:3]:
+        with np.load(out / name) as a, np.load(ref / name) as b:
+            assert a.files == b.files and all(np.array_equal(a[k], b[k]) for k in a.files), name
+    st = segwalk(env, "status", out)
+    assert st.returncode == 0 and "): complete" in st.stdout and "damaged" not in st.stdout, st.stdout
+    again = segwalk(env, "resume", out)
+    assert again.returncode == 0 and "already complete" in again.stderr
+
+
+def _wait_for(predicate, proc, timeout=600):
+    deadline = time.time() + timeout
+    while time.time() < deadline and proc.poll() is None:
+        if predicate():
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def _stop_line(stderr: str) -> str:
+    """The one line a stop prints, after at most the command's own log lines."""
+    lines = stderr.splitlines()
+    assert lines, stderr
+    assert "Traceback" not in stderr and "Exception ignored" not in stderr, stderr
+    assert all(line.startswith(("resuming ", "damaged: ")) for line in lines[:-1]), stderr
+    return lines[-1]
+
+
+def test_signals_stop_with_one_line_and_a_resumable_dir(env, workdir, run4):
+    """Ctrl-C at any moment (imports, compile, simulation) and SIGTERM: one line, exit 130 / 143,
+    the session in the manifest, and a directory that resumes to the same table."""
+    out = workdir / "signals"
+    manifest_path, ledger = out / "manifest.json", out / "ledger.jsonl"
+    run = [sys.executable, "-m", "segwalk_mjx.cli", *map(str, run_cmd(workdir, out, 4))]
+    resume = [sys.executable, "-m", "segwalk_mjx.cli", "resume", str(out), "--no-progress"]
+
+    def start(cmd):
+        return subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+    def sessions():
+        return json.loads(manifest_path.read_text())["sessions"] if manifest_path.is_file() else []
+
+    # During the first seconds (imports, JAX start; Ctrl-C was ignored 6 times in 10 there).
+    for delay in (0.3, 1.0, 1.8, 2.6):
+        proc = start(run)
+        time.sleep(delay + random.uniform(0, 0.3))
+        proc.send_signal(signal.SIGINT)
+        stdout, stderr = proc.communicate(timeout=60)
+        assert proc.returncode == 130, (delay, stderr)
+        line = _stop_line(stderr)
+        assert stdout == "" and line.startswith("segwalk: interrupted (Ctrl-C)"), line
+        if manifest_path.is_file():  # it got as far as starting the run
+            assert line.endswith(f"continue with `segwalk resume {out}`"), line
+            assert sessions()[-1]["status"] == "interrupted" and sessions()[-1]["signal"] == "interrupted (Ctrl-C)"
+            break
+        assert "start again" in line and not ledger.exists()
+
+    # SIGTERM while JAX starts, compiles or runs the first chunk.
+    before = len(sessions())
+    proc = start(resume if before else run)
+    assert _wait_for(lambda: len(sessions()) > before, proc)
+    time.sleep(0.5)
+    proc.send_signal(signal.SIGTERM)
+    stdout, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 143, stderr
+    assert _stop_line(stderr) == f"segwalk: terminated (SIGTERM); continue with `segwalk resume {out}`"
+    assert sessions()[-1]["status"] == "interrupted" and sessions()[-1]["signal"] == "terminated (SIGTERM)"
+
+    # Ctrl-C in the middle of a resumed run, while a chunk simulates (the main thread is in XLA).
+    proc = start(resume)
+    assert _wait_for(lambda: ledger.is_file() and ledger.read_text().count("\n") >= 1, proc)
+    time.sleep(random.uniform(0.5, 2.0))
+    t = time.time()
+    proc.send_signal(signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=60)
+    assert time.time() - t < 10  # not after the chunk or the run
+    assert proc.returncode == 130, stderr
+    assert _stop_line(stderr) == f"segwalk: interrupted (Ctrl-C); continue with `segwalk resume {out}`"
+    assert [s["status"] for s in sessions()][-2:] == ["interrupted", "interrupted"]
+    assert json.loads(manifest_path.read_text())["status"] == "running"
+
+    res = segwalk(env, "resume", out, "--no-progress")
+    assert res.returncode == 0, res.stderr
+    pd.testing.assert_frame_equal(table(out), table(run4[0]), check_exact=True)
+    assert sessions()[-1]["status"] == "complete"

@@ -258,13 +258,18 @@ def report(sweep, platform: str | None = None, rates=None) -> tuple[list[str], l
             f" compile ({e.detail})"
         )
         if e.bytes_per_chunk:
-            lines.append(f"  memory on {e.platform}: ~{fmt_bytes(e.bytes_per_chunk)} per chunk of {cost.chunk_size}")
             limit = _memory_of(e.platform)
             if limit and e.bytes_per_chunk > WARN_MEMORY_FRACTION * limit:
                 warnings.append(
                     f"a chunk of {cost.chunk_size} trials needs ~{fmt_bytes(e.bytes_per_chunk)} on {e.platform} "
                     f"(about {fmt_bytes(limit)} there); lower sweep.chunk_size"
                 )
+    chunk_bytes = [e.bytes_per_chunk for e in estimates if e.bytes_per_chunk]
+    if chunk_bytes:
+        lines.append(
+            f"  memory: ~{fmt_bytes(max(chunk_bytes))} per chunk of {cost.chunk_size} (from the per-trial peak "
+            "measured on the GPU)"
+        )
     if estimates and all(e.seconds > WARN_SECONDS for e in estimates):
         fastest = min(estimates, key=lambda e: e.seconds)
         warnings.append(

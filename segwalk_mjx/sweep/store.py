@@ -243,7 +243,7 @@ class ResultsDir:
         except OSError as exc:
             raise UserError(
                 f"{what}: cannot write in results directory {self.path} ({exc.strerror or exc}); make it writable "
-                "(e.g. chmod -R u+w), or copy it somewhere writable and resume the copy"
+                f"(chmod -R u+w {self.path}) or work on a copy of it"
             ) from None
 
     # ---- lock --------------------------------------------------------------------------------
