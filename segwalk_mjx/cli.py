@@ -316,7 +316,10 @@ def _run_command(argv: list[str], ctx: dict) -> int:
     ctx["command"] = args.command
     ctx["target"] = getattr(args, "out", None) or getattr(args, "dir", None)
     ctx["debug"] = args.debug
+    from segwalk_mjx import signals
     from segwalk_mjx.sweep.config import SweepError, UserError
+
+    signals.end_deferral()  # from here on a signal raises Interrupted, to be cleaned up after
 
     try:
         return int(args._handler(args) or 0)
@@ -337,6 +340,8 @@ def _run_command(argv: list[str], ctx: dict) -> int:
     except KeyboardInterrupt:
         raise
     except Exception as exc:
+        if signals.pending() is not None:  # e.g. an import the signal broke: report the signal
+            raise signals.Interrupted(signals.pending()) from None
         if args.debug:
             traceback.print_exc()
         _err(f"internal error: {type(exc).__name__}: {exc} (run with --debug for the traceback)")
@@ -354,10 +359,12 @@ def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     ctx = _guess_context(argv)  # for a stop before argparse has run (imports take seconds)
     stopped = None
-    with signals.installed(message=lambda signum: _stop_line(ctx, signum)):
+    # Deferred until the arguments are parsed: imports (seconds) are left by exiting at once.
+    with signals.installed(message=lambda signum: _stop_line(ctx, signum), defer=True):
         try:
             code = _run_command(argv, ctx)
         except KeyboardInterrupt as exc:  # signals.Interrupted, or a plain one before install
+            signals.acknowledge()
             stopped = getattr(exc, "signum", signal.SIGINT)
             if ctx.get("debug"):
                 traceback.print_exc()

@@ -1,24 +1,34 @@
 """Ctrl-C and SIGTERM for the command line: stop with one line, record the session, exit.
 
-Python runs signal handlers only between bytecodes of the main thread, so two cases need help:
+The handler raises :class:`Interrupted` in the main thread, and the code that catches it calls
+:func:`acknowledge`. Python delivers signals only between bytecodes of the main thread, and
+the exception does not always arrive, so a watcher thread (woken at once through
+``signal.set_wakeup_fd``) makes sure a stop happens:
 
-- the main thread is inside a long C call (XLA compiling, ``BlockUntilReady`` on a chunk): the
-  handler would run only when it returns, tens of seconds later. A watcher thread learns of the
-  signal through ``signal.set_wakeup_fd`` (written by the C-level handler at once) and, when the
-  main thread has not reacted within ``grace_s``, runs the registered stop callbacks (they record
-  the session in the manifest), prints the line and ends the process with ``os._exit``. The
-  results directory is safe to leave at any instant: every file is written atomically.
-- the handler ran inside a garbage-collection callback or ``__del__``, where Python prints
-  "Exception ignored in ..." and drops the exception (JAX's ``_xla_gc_callback`` does this during
-  imports): :func:`sys.unraisablehook` sees the dropped :class:`Interrupted` and raises the
-  signal again, so it lands in ordinary code.
+- the main thread is inside a long C call (XLA compiling, ``BlockUntilReady`` on a chunk), so
+  the handler cannot run for tens of seconds: after ``grace_s`` the watcher runs the callbacks
+  registered with :func:`on_stop` (they record the session in the manifest), prints the line
+  and ends the process with ``os._exit``. Leaving at any instant is safe: every results file
+  is written atomically and a torn ledger line is repaired on resume.
+- the exception was swallowed: raised inside a gc callback or ``__del__`` ("Exception ignored
+  in: _xla_gc_callback", seen during JAX's imports; :func:`sys.unraisablehook` tells us), or
+  caught by a library's ``except BaseException`` (trimesh guards its optional imports that way,
+  and MJX imports trimesh): no acknowledgement within ``ack_s``, so the watcher raises the
+  signal again (``_thread.interrupt_main``) until it lands in ordinary code.
 
-A second signal while stopping forces the exit at once. Use :func:`installed` around the CLI's
-work; library code registers what a forced stop must save with :func:`on_stop`.
+While :func:`installed` is entered with ``defer=True`` (the CLI's imports and argument
+parsing, where nothing is saved yet) the handler raises nothing: the watcher ends the process
+at once. An exception raised halfway through a C extension's import leaves it broken
+("ImportError: initialization failed", even a segfault later) and libraries report it as
+something else.
+
+A second signal after the first was acknowledged forces the exit at once. Without
+:func:`installed` (library use) nothing here is active.
 """
 
 from __future__ import annotations
 
+import _thread
 import contextlib
 import os
 import signal
@@ -49,13 +59,16 @@ class _State:
     def __init__(self):
         self.lock = threading.Lock()
         self.signum: int | None = None  # first signal received
-        self.handled = threading.Event()  # the Python handler ran in the main thread
+        self.raised_at: float | None = None  # when the handler last raised (None: not since the signal)
+        self.lost = False  # the unraisable hook saw our exception dropped
+        self.acked = threading.Event()  # our code caught it and is stopping
         self.self_raised = 0  # wakeup bytes caused by our own re-raise, not by the user
         self.callbacks: dict[int, object] = {}
         self.next_id = 0
         self.message = None  # signum -> the one line to print
         self.printed = False
         self.active = False
+        self.defer = False  # record signals, raise nothing: the watcher exits at once
 
 
 _state = _State()
@@ -74,6 +87,24 @@ def remove(handle: int) -> None:
         _state.callbacks.pop(handle, None)
 
 
+def pending() -> int | None:
+    """The signal being handled but not yet caught by our code (None: none)."""
+    return _state.signum if _state.active and not _state.acked.is_set() else None
+
+
+def end_deferral() -> None:
+    """Leave the ``defer`` phase; raises :class:`Interrupted` now for a signal that came during it."""
+    _state.defer = False
+    if pending() is not None:
+        _state.raised_at = time.monotonic()
+        raise Interrupted(_state.signum)
+
+
+def acknowledge() -> None:
+    """Called where an :class:`Interrupted` is caught: from here on the stop is under way."""
+    _state.acked.set()
+
+
 def print_once(line: str) -> None:
     """Print the stop line on stderr unless it was printed already (by the watcher or the CLI)."""
     with _state.lock:
@@ -89,23 +120,18 @@ def print_once(line: str) -> None:
 
 def _handler(signum, frame):
     with _state.lock:
-        first = _state.signum is None
-        if first:
+        if _state.signum is None:
             _state.signum = signum
-    if not first and _state.handled.is_set():
-        return  # already stopping; the watcher forces the exit on a second signal
-    _state.handled.set()
+    if _state.acked.is_set() or _state.defer:
+        return  # already stopping, or nothing to unwind: the watcher ends the process
+    _state.raised_at = time.monotonic()
     raise Interrupted(_state.signum)
 
 
 def _unraisable(previous):
     def hook(unraisable):
         if isinstance(unraisable.exc_value, Interrupted) and _state.active:
-            # Dropped inside a gc callback or __del__: deliver it again, to ordinary code.
-            _state.handled.clear()
-            with _state.lock:
-                _state.self_raised += 1
-            signal.raise_signal(unraisable.exc_value.signum)
+            _state.lost = True  # dropped in a gc callback or __del__: the watcher raises it again
             return
         previous(unraisable)
 
@@ -126,45 +152,75 @@ def _force(signum: int) -> None:
     os._exit(128 + signum)
 
 
-def _watch(read_fd: int, grace_s: float, hard_s: float):
-    signals_seen = 0
-    first_at = None
-    while True:
-        try:
-            data = os.read(read_fd, 64)
-        except OSError:
-            return
-        if not data:
-            return  # pipe closed: uninstalled
-        for byte in data:
-            if byte not in SIGNALS:
-                continue
+def _read_signals(read_fd: int) -> int | None:
+    """Block until the pipe has bytes; the number of user signals among them (None: closed)."""
+    try:
+        data = os.read(read_fd, 64)
+    except OSError:
+        return None
+    if not data:
+        return None
+    count = 0
+    for byte in data:
+        if byte in SIGNALS:
             with _state.lock:
                 if _state.self_raised:
                     _state.self_raised -= 1
                     continue
-            signals_seen += 1
-            if first_at is None:
-                first_at = time.monotonic()
-        if first_at is None:
-            continue
-        if signals_seen >= 2:
-            _force(_state.signum or signal.SIGINT)
-        # Wait for the main thread to react; it may be inside a long C call.
-        if not _state.handled.wait(grace_s):
-            _force(_state.signum or signal.SIGINT)
-        # It reacted: give its cleanup time, but not for ever (a C call may block it again).
-        threading.Thread(target=_deadline, args=(hard_s,), daemon=True).start()
+                if _state.signum is None:  # the handler may not have run: the byte says which
+                    _state.signum = byte
+            count += 1
+    return count
 
 
-def _deadline(hard_s: float):
-    time.sleep(hard_s)
-    if _state.active:
-        _force(_state.signum or signal.SIGINT)
+def _watch(read_fd: int, grace_s: float, ack_s: float, hard_s: float):
+    import select
+
+    while True:  # idle until the first signal
+        n = _read_signals(read_fd)
+        if n is None:
+            return
+        if n:
+            break
+    since = time.monotonic()  # start of the current wait for the handler
+    while not _state.acked.is_set():
+        if _state.defer:
+            _force(_state.signum or signal.SIGINT)
+        ready, _, _ = select.select([read_fd], [], [], 0.05)
+        if ready:
+            n = _read_signals(read_fd)
+            if n is None:
+                return
+            if n and _state.raised_at is not None:
+                since = time.monotonic()  # a new signal, raised again by the handler
+        now = time.monotonic()
+        raised = _state.raised_at
+        if raised is None and now - since > grace_s:
+            _force(_state.signum or signal.SIGINT)  # the main thread is stuck in C
+        if raised is not None and (_state.lost or now - raised > ack_s):
+            # Raised but not caught by us: swallowed somewhere. Raise it again.
+            _state.lost = False
+            _state.raised_at = None
+            since = now
+            with _state.lock:
+                _state.self_raised += 1  # interrupt_main writes the signal's byte too
+            _thread.interrupt_main(_state.signum)
+    # Stopping: a second signal forces the exit, and so does a cleanup that hangs.
+    deadline = time.monotonic() + hard_s
+    while _state.active:
+        ready, _, _ = select.select([read_fd], [], [], 0.2)
+        if ready:
+            n = _read_signals(read_fd)
+            if n is None:
+                return
+            if n:
+                _force(_state.signum or signal.SIGINT)
+        if time.monotonic() > deadline:
+            _force(_state.signum or signal.SIGINT)
 
 
 @contextlib.contextmanager
-def installed(message=None, grace_s: float = 2.0, hard_s: float = 20.0):
+def installed(message=None, grace_s: float = 2.0, ack_s: float = 0.5, hard_s: float = 30.0, defer: bool = False):
     """Handle SIGINT and SIGTERM while the block runs (main thread only; elsewhere a no-op).
 
     ``message(signum)`` gives the line a forced stop prints. Restores the previous handlers,
@@ -180,11 +236,14 @@ def installed(message=None, grace_s: float = 2.0, hard_s: float = 20.0):
     old_hook = sys.unraisablehook
     _state.__init__()
     _state.message = message
+    _state.defer = defer
     _state.active = True
     for s in SIGNALS:
         signal.signal(s, _handler)
     sys.unraisablehook = _unraisable(old_hook)
-    watcher = threading.Thread(target=_watch, args=(read_fd, grace_s, hard_s), name="segwalk-signals", daemon=True)
+    watcher = threading.Thread(
+        target=_watch, args=(read_fd, grace_s, ack_s, hard_s), name="segwalk-signals", daemon=True
+    )
     watcher.start()
     try:
         yield _state

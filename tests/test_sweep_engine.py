@@ -255,7 +255,9 @@ def test_kill_and_resume(env, workdir, run4):
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["status"] == "complete" and len(manifest["sessions"]) == 2
     entries = [json.loads(line) for line in ledger.read_text().splitlines()]
-    assert sorted(e["chunk"] for e in entries) == list(range(manifest["counts"]["chunks"]))
+    # Every chunk once, plus the damaged chunk 0 again, by the resume.
+    assert sorted(e["chunk"] for e in entries) == sorted([0, *range(manifest["counts"]["chunks"])])
+    assert [e["session"] for e in entries if e["chunk"] == 0] == [0, 1]
 
 
 def damage(path, size=None):

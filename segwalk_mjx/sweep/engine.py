@@ -26,6 +26,12 @@ Flow of :func:`run_sweep` (``segwalk run``) and :func:`resume_sweep` (``segwalk 
    holding a case's block, which wait for its Phaser).
 5. At the end ``trials.parquet`` (all rows sorted by trial_id) and the completed manifest.
 
+Resume first checks every file it will rely on (:func:`check_results`: sizes and sha256 from
+the ledger, Phasers parsed) and simulates again the chunks of damaged ones, so a damaged
+directory never needs a human to delete files. A signal stops a run at any moment: the session
+is recorded as interrupted (``segwalk_mjx.signals`` does it even while the main thread is inside
+XLA) and the directory resumes.
+
 Determinism: per-trial results depend only on (seed, trial_id, parameters). On x86 CPUs, XLA's
 vectorised code rounds differently in SIMD lanes and remainder loops when FMA is available,
 which made a trial's result depend on the batch size (and chaotic contact dynamics amplify a
@@ -598,6 +604,9 @@ class _Run:
                     self.run_group(n, group)
             self.drain()
         except KeyboardInterrupt:
+            from segwalk_mjx import signals
+
+            signals.acknowledge()
             if self._pool is not None:  # stop now; a chunk being written is lost, not torn
                 self._pool.shutdown(wait=False, cancel_futures=True)
                 self._pool = None
@@ -698,9 +707,12 @@ def _execute(sweep: Sweep, store: ResultsDir, manifest: dict, *, nan_trial_ids, 
         )
         store.write_manifest(manifest)
     except signals.Interrupted as exc:
+        signals.acknowledge()
         stopped("interrupted", exc.signum)
         raise
     except BaseException as exc:
+        if not isinstance(exc, Exception):
+            signals.acknowledge()
         stopped("failed" if isinstance(exc, Exception) else "interrupted")
         raise
     finally:
@@ -944,9 +956,12 @@ def _configure_in_session(runtime: Runtime, store: ResultsDir, manifest: dict, s
     try:
         info = configure_runtime(runtime, log=log)
     except signals.Interrupted as exc:
+        signals.acknowledge()
         stopped("interrupted", exc.signum)
         raise
     except BaseException as exc:
+        if not isinstance(exc, Exception):
+            signals.acknowledge()
         stopped("failed" if isinstance(exc, Exception) else "interrupted")
         raise
     finally:
