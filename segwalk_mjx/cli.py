@@ -140,10 +140,9 @@ def _args_run(p):
 def cmd_run(args) -> int:
     from pathlib import Path
 
+    from segwalk_mjx.sweep import cost
     from segwalk_mjx.sweep.config import load_sweep
     from segwalk_mjx.sweep.engine import run_sweep
-
-    from segwalk_mjx.sweep import cost
 
     overrides = _overrides(args)
     sweep = load_sweep(args.sweep, **overrides)

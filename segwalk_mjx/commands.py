@@ -78,7 +78,9 @@ def _trial_from_results(results_dir: str, trial_id: int):
         if not chunks and not (root / "manifest.json").is_file():
             raise UserError(f"{results_dir}: no manifest.json and no trials.parquet: not a segwalk results directory")
         if not chunks:
-            raise UserError(f"{results_dir}: no finished chunk yet; continue the sweep with `segwalk resume {results_dir}`")
+            raise UserError(
+                f"{results_dir}: no finished chunk yet; continue the sweep with `segwalk resume {results_dir}`"
+            )
         paths = chunks
     else:
         paths = [table]

@@ -333,7 +333,10 @@ def test_render_checks_its_arguments_before_simulating(capsys, tmp_path):
     blocker.write_text("x")
     cases = [
         (["--out", blocker / "video.mp4"], f"{blocker} is a file"),
-        (["--out", tmp_path / "a" / "b.gif", "--trial", -1], "--trial -1 outside allowed range: integers in [0, 4294967295]"),
+        (
+            ["--out", tmp_path / "a" / "b.gif", "--trial", -1],
+            "--trial -1 outside allowed range: integers in [0, 4294967295]",
+        ),
         (["--out", tmp_path / "v.gif", "--trial", 2**32], "--trial 4294967296 outside allowed range"),
         (["--out", tmp_path / "v.gif", "--width", 0], "--width=0 outside allowed range"),
         (["--out", tmp_path / "v.gif", "--seed", -3], "--seed -3 outside allowed range"),
@@ -396,7 +399,9 @@ def test_resume_in_a_read_only_dir(tmp_path, good):
         before = {p: p.stat().st_mtime_ns for p in store.path.rglob("*")}
         for p in [store.path, *store.path.rglob("*")]:
             mode = p.stat().st_mode
-            os.chmod(p, (mode | stat.S_IRGRP | stat.S_IROTH | (stat.S_IXGRP | stat.S_IXOTH if p.is_dir() else 0)) & ~0o222)
+            os.chmod(
+                p, (mode | stat.S_IRGRP | stat.S_IROTH | (stat.S_IXGRP | stat.S_IXOTH if p.is_dir() else 0)) & ~0o222
+            )
         env = {**os.environ, "JAX_PLATFORMS": "cpu", "SEGWALK_CACHE_DIR": str(root / "cache"), "HOME": str(root)}
         res = subprocess.run(
             [*_unprivileged(root), sys.executable, "-m", "segwalk_mjx.cli", "resume", str(store.path)],

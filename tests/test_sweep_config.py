@@ -317,7 +317,10 @@ def test_too_many_cases_is_an_error():
     from segwalk_mjx.sweep.config import MAX_CASES
 
     msgs = errors_of(
-        {"sweep": {"trials": 1}, "params": {"t_rise": {"range": [0.0, 1.0], "n": 1000}, "t_fall": {"range": [0.0, 1.0], "n": 101}}}
+        {
+            "sweep": {"trials": 1},
+            "params": {"t_rise": {"range": [0.0, 1.0], "n": 1000}, "t_fall": {"range": [0.0, 1.0], "n": 101}},
+        }
     )
     assert len(msgs) == 1 and f"more than the allowed {MAX_CASES}" in msgs[0]
     assert "1000 t_rise" in msgs[0] and "101 t_fall" in msgs[0]
@@ -325,7 +328,7 @@ def test_too_many_cases_is_an_error():
 
 def test_sweep_file_not_utf8(tmp_path):
     path = tmp_path / "bad.toml"
-    path.write_bytes(b"[sweep]\nname = \"\xff\"\n")
+    path.write_bytes(b'[sweep]\nname = "\xff"\n')
     with pytest.raises(UserError) as info:
         load_sweep(path)
     assert "is not UTF-8 text (byte 0xff at offset 16)" in info.value.messages[0]

@@ -32,6 +32,7 @@ import dataclasses
 import json
 import math
 import warnings
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -117,7 +118,7 @@ class Results:
         try:
             with np.load(path, allow_pickle=False) as z:
                 out = {k: z[k] for k in z.files}
-        except (OSError, ValueError) as exc:
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:  # damaged file
             if path.exists():
                 self.notes.append(f"time series {path.name} unreadable ({type(exc).__name__})")
         self._series[trial_id] = out
@@ -133,7 +134,7 @@ class Results:
         try:
             with np.load(path, allow_pickle=False) as z:
                 data = {k: z[k] for k in z.files}
-        except (OSError, ValueError) as exc:
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:  # damaged file
             return None, f"saved Phaser unreadable ({type(exc).__name__})"
         if bool(np.asarray(data.get("failed", False))):
             return None, f"Phaser fit failed in the sweep ({str(np.asarray(data.get('error', '')))[:120]})"
@@ -211,7 +212,12 @@ def load_results(results_dir: str | Path) -> Results:
     partial = False
     trials_path = path / "trials.parquet"
     if trials_path.is_file():
-        df = pd.read_parquet(trials_path)
+        try:
+            df = pd.read_parquet(trials_path)
+        except Exception as exc:  # damaged: name it (`segwalk resume` rebuilds it from the chunks)
+            from segwalk_mjx.sweep.config import UserError
+
+            raise UserError(f"report: {trials_path} is damaged ({type(exc).__name__})") from None
     else:
         partial = True
         chunks = sorted((path / "chunks").glob("chunk_*.parquet")) if (path / "chunks").is_dir() else []

@@ -1,3 +1,4 @@
+"""The batched MJX rollout (``rollout``) and CPU MuJoCo with the reference controller (``cpu``)."""
 
 
 def _import_mjx_quietly():

@@ -728,7 +728,9 @@ def _check_trials(sweep: Sweep, errors: list[str]):
         relative = {n for n, (lo, _, hi, _) in _PARAM_RANGES.items() if isinstance(lo, str) or isinstance(hi, str)}
         relative |= {b.lstrip("-") for lo, _, hi, _ in _PARAM_RANGES.values() for b in (lo, hi) if isinstance(b, str)}
         ends = [n for n in uniform if n in relative]
-        corners = np.array(list(itertools.product((0, 1), repeat=len(ends))), dtype=np.int64).reshape(2 ** len(ends), -1)
+        corners = np.array(list(itertools.product((0, 1), repeat=len(ends))), dtype=np.int64).reshape(
+            2 ** len(ends), -1
+        )
         per = max(1, block // len(corners))
         for start in range(0, len(firsts), per):
             ids = np.repeat(firsts[start : start + per], len(corners))
@@ -741,7 +743,11 @@ def _check_trials(sweep: Sweep, errors: list[str]):
             def where(k, ids=ids):
                 tid = int(ids[k])
                 case = sweep.cases[tid // sweep.trials].describe()
-                return f" (case {case[5:]}, a uniform parameter at an end of its range)" if ends else f" (trial_id {tid}, {case})"
+                return (
+                    f" (case {case[5:]}, a uniform parameter at an end of its range)"
+                    if ends
+                    else f" (trial_id {tid}, {case})"
+                )
 
             _collect(values, where, found)
     else:

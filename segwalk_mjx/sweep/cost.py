@@ -250,7 +250,7 @@ def report(sweep, platform: str | None = None, rates=None) -> tuple[list[str], l
     estimates = time_estimates(sweep, cost, platform, rates)
     if not estimates:
         lines.append(
-            f"  time: no benchmark record for {platform or 'any device'} in {bench_dir()} (write one with segwalk bench)"
+            f"  time: no benchmark record for {platform or 'any device'} in {bench_dir()} (segwalk bench writes one)"
         )
     for e in estimates:
         lines.append(

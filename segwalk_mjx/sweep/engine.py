@@ -680,7 +680,14 @@ def _execute(sweep: Sweep, store: ResultsDir, manifest: dict, *, nan_trial_ids, 
     handle = signals.on_stop(lambda signum: stopped("interrupted", signum))
     try:
         run = _Run(
-            sweep, store, manifest, nan_trial_ids=nan_trial_ids, progress=progress, log=log, overlap=overlap, rerun=rerun
+            sweep,
+            store,
+            manifest,
+            nan_trial_ids=nan_trial_ids,
+            progress=progress,
+            log=log,
+            overlap=overlap,
+            rerun=rerun,
         )
         run.run()
         df, table_record = _finalize(sweep, store)
@@ -932,7 +939,7 @@ def resume_sweep(
             session["damaged"] = [f"{rel}: {why}" for rel, why in damaged.items()]
         store.write_manifest(manifest)
         runtime = runtime or Runtime(deterministic_cpu=manifest.get("runtime", {}).get("deterministic_cpu", True))
-        info = _configure_in_session(runtime, store, manifest, session, log)
+        _configure_in_session(runtime, store, manifest, session, log)
         nan_ids = manifest.get("testing", {}).get("nan_trial_ids", [])
         done = len(set(store.done_chunks()) - rerun)
         log(f"resuming {sweep.name!r}: {done} of {sweep.n_chunks()} chunks done")

@@ -84,9 +84,7 @@ def atomic_write_bytes(path: Path, data: bytes) -> dict:
 
 
 def atomic_write_json(path: Path, obj) -> dict:
-    return atomic_write_bytes(
-        path, (json.dumps(obj, indent=2, sort_keys=False, default=_json_default) + "\n").encode()
-    )
+    return atomic_write_bytes(path, (json.dumps(obj, indent=2, sort_keys=False, default=_json_default) + "\n").encode())
 
 
 def atomic_write_npz(path: Path, arrays: dict) -> dict:
@@ -252,7 +250,9 @@ class ResultsDir:
         try:
             fd = os.open(self.path / ".lock", os.O_RDWR | os.O_CREAT, 0o644)
         except OSError as exc:
-            raise UserError(f"cannot write {self.path / '.lock'} ({exc.strerror or exc}); is {self.path} writable?") from None
+            raise UserError(
+                f"cannot write {self.path / '.lock'} ({exc.strerror or exc}); is {self.path} writable?"
+            ) from None
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:
