@@ -262,6 +262,9 @@ def test_status_names_a_damaged_chunk(capsys, tmp_path, good):
     assert f"damaged: chunks/chunk_00001.parquet: truncated ({size // 2} of {size} bytes)" in out, out
     code, out, _ = segwalk(capsys, "status", tmp_path / "res", "--json")
     assert json.loads(out)["damaged"] == {"chunks/chunk_00001.parquet": f"truncated ({size // 2} of {size} bytes)"}
+    store.sweep_copy.write_text("[sweep]\n")  # the sweep copy, cut short: restorable from the manifest
+    code, out, _ = segwalk(capsys, "status", tmp_path / "res")
+    assert "damaged: sweep.toml: truncated" in out, out
 
 
 def test_stdout_holds_only_results(tmp_path, good):

@@ -281,12 +281,15 @@ def test_damaged_files_are_named_and_rerun(env, workdir, run4):
     damage(out / "phasers" / "case_000001.npz")
     damage(out / "timeseries" / "trial_000017.npz")
     damage(out / "trials.parquet")
+    damage(out / "sweep.toml")
     names = [
         "chunks/chunk_00003.parquet",
         "phasers/case_000001.npz",
         "timeseries/trial_000017.npz",
         "trials.parquet",
+        "sweep.toml",
     ]
+    read_by_report = names[1:4]
 
     st = segwalk(env, "status", out)
     assert st.returncode == 0, st.stderr
@@ -298,7 +301,7 @@ def test_damaged_files_are_named_and_rerun(env, workdir, run4):
 
     rep = segwalk(env, "report", out)
     assert rep.returncode == 2 and "Traceback" not in rep.stderr
-    for name in names[1:]:  # what the report reads
+    for name in read_by_report:
         assert str(out / name) in rep.stderr, rep.stderr
     assert f"segwalk resume {out}" in rep.stderr
 
@@ -310,6 +313,7 @@ def test_damaged_files_are_named_and_rerun(env, workdir, run4):
     for name in names[1:3]:
         with np.load(out / name) as a, np.load(ref / name) as b:
             assert a.files == b.files and all(np.array_equal(a[k], b[k]) for k in a.files), name
+    assert (out / "sweep.toml").read_bytes() == (ref / "sweep.toml").read_bytes()
     st = segwalk(env, "status", out)
     assert st.returncode == 0 and "): complete" in st.stdout and "damaged" not in st.stdout, st.stdout
     again = segwalk(env, "resume", out)

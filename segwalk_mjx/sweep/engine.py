@@ -67,11 +67,14 @@ from segwalk_mjx.sweep.config import (
     sweep_hash,
 )
 from segwalk_mjx.sweep.store import (
+    SWEEP_COPY,
     TRIALS,
     ResultsDir,
     atomic_write_bytes,
     atomic_write_npz,
     atomic_write_parquet,
+    check_file,
+    file_record,
     now_iso,
 )
 
@@ -853,7 +856,9 @@ def start_results_dir(
         "sessions": [_new_session(argv, info)],
     }
     if sweep_text is not None:
-        atomic_write_bytes(store.sweep_copy, sweep_text.encode())
+        # The text is kept in the manifest too, so a damaged copy can be restored by resume.
+        manifest["sweep_copy"] = atomic_write_bytes(store.sweep_copy, sweep_text.encode())
+        manifest["sweep_text"] = sweep_text
     store.write_manifest(manifest)
     return manifest
 
@@ -913,20 +918,28 @@ def resume_sweep(
 
     if sweep_file is not None:
         check(Path(sweep_file), "sweep file", True)
-    check(store.sweep_copy, "stored sweep copy", False)
+    if _copy_restorable(manifest):  # compared byte for byte below, restored if damaged
+        copy_damage = check_file(store.sweep_copy, manifest["sweep_copy"], deep=True)
+    else:  # results of an older version: the copy must still load as the same sweep
+        check(store.sweep_copy, "stored sweep copy", False)
+        copy_damage = None
     if sweep_file is None and manifest.get("sweep_file"):
         check(Path(manifest["sweep_file"]), "sweep file", False)
     if manifest.get("status") == "complete":
         rerun, damaged = check_results(sweep, store, manifest)
-        if not damaged:
+        if not damaged and copy_damage is None:
             log(f"{store.path}: sweep already complete; nothing to resume")
             return {"status": "already complete", "path": str(store.path), **manifest.get("results", {})}
     store.check_writable("resume")
     store.lock()
     try:
         rerun, damaged = check_results(sweep, store, manifest)
+        if copy_damage is not None:
+            damaged[SWEEP_COPY] = copy_damage
         for rel, why in damaged.items():
             log(f"damaged: {store.path / rel}: {why}; {_repair_text(rel)}")
+        if copy_damage is not None:
+            atomic_write_bytes(store.sweep_copy, manifest["sweep_text"].encode())
         store.repair_ledger()
         _clean_temp_files(store)
         for d in (store.chunks_dir, store.phasers_dir, store.timeseries_dir):
@@ -1022,7 +1035,14 @@ def check_results(sweep: Sweep, store: ResultsDir, manifest: dict) -> tuple[set[
     return rerun, damaged
 
 
+def _copy_restorable(manifest: dict) -> bool:
+    rec, text = manifest.get("sweep_copy"), manifest.get("sweep_text")
+    return isinstance(rec, dict) and isinstance(text, str) and file_record(text.encode()) == rec
+
+
 def _repair_text(rel: str) -> str:
+    if rel == SWEEP_COPY:
+        return "restoring it from manifest.json"
     if rel == TRIALS:
         return "rebuilding it from the chunk tables"
     if rel.startswith("phasers/"):
@@ -1069,6 +1089,10 @@ def status(out) -> dict:
     total_chunks = int(counts.get("chunks", 0))
     total_trials = int(counts.get("trials", 0))
     damaged = dict(check.damaged)
+    if _copy_restorable(manifest):
+        why = check_file(store.sweep_copy, manifest["sweep_copy"], deep=False)
+        if why is not None:
+            damaged[SWEEP_COPY] = why
     complete = manifest.get("status") == "complete"
     if complete:
         why = store.check_table(manifest, deep=False)
