@@ -444,3 +444,24 @@ def test_validate_warns_on_absurd_sizes(capsys, good):
     assert "files" in err
     code, _, err = segwalk(capsys, "validate", good, "--chunk-size", 4096)
     assert code == 0 and "padding" in err, err
+
+
+def test_run_on_complete_results_with_a_damaged_table(capsys, tmp_path, good):
+    import pandas as pd
+
+    from segwalk_mjx.sweep.store import atomic_write_parquet
+
+    store = started_dir(tmp_path / "res", good)
+    sweep = load_sweep(good)
+    record = atomic_write_parquet(store.trials_path, pd.DataFrame(sweep.trial_table(range(sweep.n_trials))))
+    manifest = json.loads(store.manifest_path.read_text())
+    manifest.update(status="complete", results={"trials": sweep.n_trials, "table": record})
+    store.write_manifest(manifest)
+    code, _, err = segwalk(capsys, "run", good, "--out", store.path)
+    assert code == 0 and "already holds the complete results" in err
+    with open(store.trials_path, "r+b") as f:
+        f.truncate(100)
+    code, _, err = segwalk(capsys, "run", good, "--out", store.path)
+    assert code == 2 and "trials.parquet is damaged (truncated (100 of" in err and "segwalk resume" in err, err
+    code, out, _ = segwalk(capsys, "status", store.path)
+    assert "complete but damaged" in out and "damaged: trials.parquet: truncated" in out, out

@@ -758,8 +758,14 @@ def prepare_run_dir(sweep: Sweep, out) -> ResultsDir | dict:
                 f"{str(m.get('sweep_hash'))[:12]} vs {sweep.hash[:12]}); choose another --out, or continue that "
                 f"sweep with `segwalk resume {p}`"
             )
-        if m.get("status") == "complete" and store.trials_path.is_file():
-            return {"status": "already complete", "path": str(p), **m.get("results", {})}
+        if m.get("status") == "complete":
+            why = store.check_table(m, deep=False)
+            if why is None:
+                return {"status": "already complete", "path": str(p), **m.get("results", {})}
+            raise UserError(
+                f"--out {p} holds this sweep's results, but {store.trials_path.name} is damaged ({why}); "
+                f"repair it with `segwalk resume {p}`"
+            )
         raise UserError(f"--out {p} holds an unfinished run of this sweep; continue it with `segwalk resume {p}`")
     if p.is_dir() and not store.is_empty_dir():
         raise UserError(f"--out {p} is not empty and holds no segwalk manifest; choose another --out")
