@@ -663,8 +663,6 @@ def _counts(sweep: Sweep) -> dict:
 
 
 def _execute(sweep: Sweep, store: ResultsDir, manifest: dict, *, nan_trial_ids, progress, log, rerun=()) -> dict:
-    from segwalk_mjx import signals
-
     session = manifest["sessions"][-1]
     t0 = time.time()
     overlap = (session.get("platform") or "cpu").lower() != "cpu"
@@ -672,16 +670,7 @@ def _execute(sweep: Sweep, store: ResultsDir, manifest: dict, *, nan_trial_ids, 
         overlap = os.environ["SEGWALK_OVERLAP"] == "1"
     session["overlap"] = overlap
 
-    def stopped(status: str, signum: int | None = None):
-        session.update(end_time=now_iso(), wall_s=round(time.time() - t0, 3), status=status)
-        if signum is not None:
-            session["signal"] = signals.describe(signum)
-        with contextlib.suppress(Exception):
-            store.write_manifest(manifest)
-
-    # A signal while the main thread sits in XLA: the watcher records the session (signals.py).
-    handle = signals.on_stop(lambda signum: stopped("interrupted", signum))
-    try:
+    with _recorded(session, store, manifest, t0):
         run = _Run(
             sweep,
             store,
@@ -716,17 +705,6 @@ def _execute(sweep: Sweep, store: ResultsDir, manifest: dict, *, nan_trial_ids, 
             results=results,
         )
         store.write_manifest(manifest)
-    except signals.Interrupted as exc:
-        signals.acknowledge()
-        stopped("interrupted", exc.signum)
-        raise
-    except BaseException as exc:
-        if not isinstance(exc, Exception):
-            signals.acknowledge()
-        stopped("failed" if isinstance(exc, Exception) else "interrupted")
-        raise
-    finally:
-        signals.remove(handle)
     if results["diverged"]:
         log(f"{results['diverged']} of {results['trials']} trials diverged (flagged in trials.parquet)")
     if failed:
@@ -957,22 +935,28 @@ def resume_sweep(
         if damaged:
             session["damaged"] = [f"{rel}: {why}" for rel, why in damaged.items()]
         store.write_manifest(manifest)
-        runtime = runtime or Runtime(deterministic_cpu=manifest.get("runtime", {}).get("deterministic_cpu", True))
-        _configure_in_session(runtime, store, manifest, session, log)
-        nan_ids = manifest.get("testing", {}).get("nan_trial_ids", [])
-        done = len(set(store.done_chunks()) - rerun)
-        log(f"resuming {sweep.name!r}: {done} of {sweep.n_chunks()} chunks done")
-        return _execute(sweep, store, manifest, nan_trial_ids=nan_ids, progress=progress, log=log, rerun=rerun)
+        with _recorded(session, store, manifest):  # JAX's start, and anything before _execute
+            runtime = runtime or Runtime(deterministic_cpu=manifest.get("runtime", {}).get("deterministic_cpu", True))
+            session.update(configure_runtime(runtime, log=log))
+            store.write_manifest(manifest)
+            nan_ids = manifest.get("testing", {}).get("nan_trial_ids", [])
+            done = len(set(store.done_chunks()) - rerun)
+            log(f"resuming {sweep.name!r}: {done} of {sweep.n_chunks()} chunks done")
+            return _execute(sweep, store, manifest, nan_trial_ids=nan_ids, progress=progress, log=log, rerun=rerun)
     finally:
         store.unlock()
 
 
-def _configure_in_session(runtime: Runtime, store: ResultsDir, manifest: dict, session: dict, log) -> dict:
-    """configure_runtime, recording in the session a failure or a stop while JAX starts."""
+@contextlib.contextmanager
+def _recorded(session: dict, store: ResultsDir, manifest: dict, t0: float | None = None):
+    """Record in ``session`` how the block ended if it raised: failed, or interrupted (with the
+    signal), also when the signal watcher stops the process while the main thread is in XLA."""
     from segwalk_mjx import signals
 
-    def stopped(status: str, signum=None):
-        session.update(end_time=now_iso(), status=status)
+    t0 = time.time() if t0 is None else t0
+
+    def stopped(status: str, signum: int | None = None):
+        session.update(end_time=now_iso(), wall_s=round(time.time() - t0, 3), status=status)
         if signum is not None:
             session["signal"] = signals.describe(signum)
         with contextlib.suppress(Exception):
@@ -980,21 +964,14 @@ def _configure_in_session(runtime: Runtime, store: ResultsDir, manifest: dict, s
 
     handle = signals.on_stop(lambda signum: stopped("interrupted", signum))
     try:
-        info = configure_runtime(runtime, log=log)
-    except signals.Interrupted as exc:
-        signals.acknowledge()
-        stopped("interrupted", exc.signum)
-        raise
+        yield
     except BaseException as exc:
         if not isinstance(exc, Exception):
-            signals.acknowledge()
-        stopped("failed" if isinstance(exc, Exception) else "interrupted")
+            signals.acknowledge()  # we are stopping: do not raise it again
+        stopped("failed" if isinstance(exc, Exception) else "interrupted", getattr(exc, "signum", None))
         raise
     finally:
         signals.remove(handle)
-    session.update(info)
-    store.write_manifest(manifest)
-    return info
 
 
 def check_results(sweep: Sweep, store: ResultsDir, manifest: dict) -> tuple[set[int], dict[str, str]]:
