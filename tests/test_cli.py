@@ -176,34 +176,128 @@ def test_resume_not_a_results_dir(capsys, tmp_path):
     assert code == 2 and "not a directory" in err
 
 
+def finish_chunk(store: ResultsDir, sweep, chunk, t: float, session: int = 0, diverged: int = 0):
+    """A chunk as the engine records it: its table, then a ledger line with the table's record."""
+    import pandas as pd
+
+    record = store.write_chunk(chunk.chunk_id, pd.DataFrame(sweep.trial_table(chunk.trial_ids)))
+    store.append_ledger(
+        {
+            "chunk": chunk.chunk_id,
+            "trials": len(chunk.trial_ids),
+            "diverged": diverged,
+            "fell": 0,
+            "t": t,
+            "wall_s": 2.0,
+            "session": session,
+            "files": {store.relative(store.chunk_path(chunk.chunk_id)): record},
+        }
+    )
+
+
+def set_session_start(store: ResultsDir, epoch: float):
+    manifest = json.loads(store.manifest_path.read_text())
+    manifest["sessions"][-1]["start_epoch"] = epoch
+    store.write_manifest(manifest)
+
+
 def test_status_reports_progress_and_eta(capsys, tmp_path, good):
     store = started_dir(tmp_path / "res", good)
     sweep = load_sweep(good)
-    t = time.time()
-    for i, chunk in enumerate(sweep.chunks()[:1]):
-        store.chunk_path(chunk.chunk_id).write_bytes(b"")
-        store.append_ledger(
-            {
-                "chunk": chunk.chunk_id,
-                "trials": len(chunk.trial_ids),
-                "diverged": 1,
-                "fell": 0,
-                "t": t + i,
-                "wall_s": 2.0,
-                "session": 0,
-            }
-        )
+    assert sweep.n_chunks() == 3
+    now = time.time()
+    set_session_start(store, now - 60)
+    finish_chunk(store, sweep, sweep.chunks()[0], now - 30, diverged=1)
     code, out, err = segwalk(capsys, "status", tmp_path / "res")
     assert code == 0, err
-    total = len(sweep.chunks())
-    assert total == 3
-    assert "chunks 1/3" in out and "trials 2/6" in out
-    assert "diverged 1" in out and "ETA" in out
-    assert "interrupted" in out  # no process holds the lock
+    assert "chunks 1/3" in out and "trials 2/6" in out and "diverged 1" in out
+    # No process holds the lock: a stopped run gets no ETA, only what its last session did.
+    assert "interrupted" in out and "segwalk resume" in out
+    assert "ETA" not in out and "last session: 1 chunks" in out and "2 chunks/min" in out, out
     code, out, _ = segwalk(capsys, "status", tmp_path / "res", "--json")
-    assert code == 0 and json.loads(out)["chunks_done"] == 1
+    info = json.loads(out)
+    assert code == 0 and info["chunks_done"] == 1 and info["state"] == "interrupted" and info["eta_s"] is None
     code, _, err = segwalk(capsys, "status", tmp_path / "nothing")
     assert code == 2
+
+
+def test_status_eta_of_a_bursty_running_session(capsys, tmp_path):
+    """Chunks waiting for their case's Phaser finish together: the rate still counts the whole
+    session (the issue's "5.14e+03 chunks/min, ETA 0s" at 4 of 12 chunks)."""
+    path = tmp_path / "s.toml"
+    path.write_text(GOOD.replace("trials = 3", "trials = 12"))
+    store = started_dir(tmp_path / "res", path)
+    sweep = load_sweep(path)
+    assert sweep.n_chunks() == 12
+    now = time.time()
+    set_session_start(store, now - 120)
+    for i, chunk in enumerate(sweep.chunks()[:4]):
+        finish_chunk(store, sweep, chunk, now - 0.04 + 0.01 * i)  # four chunks within 30 ms
+    store.lock()  # as a running process holds it
+    try:
+        code, out, _ = segwalk(capsys, "status", tmp_path / "res", "--json")
+        info = json.loads(out)
+        assert info["state"] == "running" and info["chunks_done"] == 4
+        # 4 chunks in 120 s -> 2 chunks/min -> 8 chunks left take about 240 s.
+        assert info["rate_chunks_per_s"] == pytest.approx(4 / 120, rel=0.05)
+        assert 200 < info["eta_s"] < 260
+        code, out, _ = segwalk(capsys, "status", tmp_path / "res")
+        assert "running" in out and ("ETA 3m" in out or "ETA 4m" in out), out
+    finally:
+        store.unlock()
+
+
+def test_status_names_a_damaged_chunk(capsys, tmp_path, good):
+    store = started_dir(tmp_path / "res", good)
+    sweep = load_sweep(good)
+    for chunk in sweep.chunks():
+        finish_chunk(store, sweep, chunk, time.time())
+    path = store.chunk_path(1)
+    size = path.stat().st_size
+    with open(path, "r+b") as f:
+        f.truncate(size // 2)
+    code, out, _ = segwalk(capsys, "status", tmp_path / "res")
+    assert code == 0
+    assert "chunks 2/3" in out, out
+    assert f"damaged: chunks/chunk_00001.parquet: truncated ({size // 2} of {size} bytes)" in out, out
+    code, out, _ = segwalk(capsys, "status", tmp_path / "res", "--json")
+    assert json.loads(out)["damaged"] == {"chunks/chunk_00001.parquet": f"truncated ({size // 2} of {size} bytes)"}
+    store.sweep_copy.write_text("[sweep]\n")  # the sweep copy, cut short: restorable from the manifest
+    code, out, _ = segwalk(capsys, "status", tmp_path / "res")
+    assert "damaged: sweep.toml: truncated" in out, out
+
+
+def test_stdout_holds_only_results(tmp_path, good):
+    """In a fresh process (MJX not imported yet): no "Failed to import warp" anywhere, and
+    stdout of status --json is JSON alone."""
+    import subprocess
+    import sys
+
+    started_dir(tmp_path / "res", good)
+    env = {**__import__("os").environ, "JAX_PLATFORMS": "cpu"}
+
+    def run(*args):
+        return subprocess.run(
+            [sys.executable, "-m", "segwalk_mjx.cli", *map(str, args)], capture_output=True, text=True, env=env
+        )
+
+    st = run("status", tmp_path / "res", "--json")
+    assert st.returncode == 0, st.stderr
+    assert json.loads(st.stdout)["name"] == "cli"
+    val = run("validate", good)
+    assert val.returncode == 0 and val.stdout.startswith("sweep 'cli'"), val.stdout
+    for res in (st, val):
+        assert "warp" not in res.stdout + res.stderr
+
+
+def test_sweep_file_not_utf8(capsys, tmp_path):
+    path = tmp_path / "latin1.toml"
+    path.write_bytes('[sweep]\nname = "caf\u00e9"\n'.encode("latin-1"))
+    for cmd in (["validate", path], ["run", path, "--out", tmp_path / "out"]):
+        code, out, err = segwalk(capsys, *cmd)
+        assert code == 2 and out == ""
+        assert err.count("\n") == 1 and "not UTF-8" in err and str(path) in err, err
+    assert not (tmp_path / "out").exists()
 
 
 def test_model_writes_loadable_xml(capsys, tmp_path):
@@ -235,3 +329,139 @@ def test_registration_table():
         assert cli.main(["hello"]) == 0
     finally:
         cli.COMMANDS.remove(extra)
+
+
+def test_render_checks_its_arguments_before_simulating(capsys, tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    cases = [
+        (["--out", blocker / "video.mp4"], f"{blocker} is a file"),
+        (
+            ["--out", tmp_path / "a" / "b.gif", "--trial", -1],
+            "--trial -1 outside allowed range: integers in [0, 4294967295]",
+        ),
+        (["--out", tmp_path / "v.gif", "--trial", 2**32], "--trial 4294967296 outside allowed range"),
+        (["--out", tmp_path / "v.gif", "--width", 0], "--width=0 outside allowed range"),
+        (["--out", tmp_path / "v.gif", "--seed", -3], "--seed -3 outside allowed range"),
+        (["--out", tmp_path / "v.gif", "--segments", 1], "--segments 1 outside [2, 32]"),
+        (["--out", tmp_path / "v.gif", "--seconds", 0], "--seconds 0.0 outside (0, 120]"),
+        ([blocker, "--out", tmp_path / "v.gif"], "not a directory"),
+    ]
+    for args, message in cases:
+        t = time.time()
+        code, out, err = segwalk(capsys, "render", *args)
+        assert code == 2 and out == "", (args, err)
+        assert message in err and err.count("\n") == 1, (args, err)
+        assert time.time() - t < 5  # nothing was simulated
+    assert not (tmp_path / "a").exists() and not (tmp_path / "v.gif").exists()
+
+
+def test_report_outside_a_results_dir_advises_no_resume(capsys, tmp_path, good):
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    afile = tmp_path / "file"
+    afile.write_text("x")
+    for target, message in ((empty, "not a segwalk results directory"), (afile, "is not a directory")):
+        code, out, err = segwalk(capsys, "report", target)
+        assert code == 2 and out == "" and message in err, err
+        assert "resume" not in err and err.count("\n") == 1, err
+    # An unfinished run: resume is the way on.
+    started_dir(tmp_path / "res", good)
+    code, _, err = segwalk(capsys, "report", tmp_path / "res")
+    assert code == 2 and "not finished" in err and f"segwalk resume {tmp_path / 'res'}" in err, err
+
+
+def _unprivileged(tmp_root: Path):
+    """A prefix that runs a command where directory permissions apply (root ignores them)."""
+    import os
+    import shutil
+    import subprocess
+
+    if os.geteuid() != 0:
+        return []
+    prefix = ["setpriv", "--reuid=65534", "--regid=65534", "--clear-groups"]
+    if not shutil.which("setpriv") or subprocess.run([*prefix, "true"]).returncode != 0:
+        pytest.skip("running as root without setpriv: directory permissions cannot be tested")
+    return prefix
+
+
+def test_resume_in_a_read_only_dir(tmp_path, good):
+    import os
+    import stat
+    import subprocess
+    import sys
+    import tempfile
+
+    # World-readable place: the unprivileged user must reach it (pytest's tmp dirs are 0700).
+    root = Path(tempfile.mkdtemp(prefix="segwalk_ro_"))
+    try:
+        os.chmod(root, 0o755)
+        sweep = root / "s.toml"
+        sweep.write_text(GOOD)
+        store = started_dir(root / "res", sweep)
+        before = {p: p.stat().st_mtime_ns for p in store.path.rglob("*")}
+        for p in [store.path, *store.path.rglob("*")]:
+            mode = p.stat().st_mode
+            os.chmod(
+                p, (mode | stat.S_IRGRP | stat.S_IROTH | (stat.S_IXGRP | stat.S_IXOTH if p.is_dir() else 0)) & ~0o222
+            )
+        env = {**os.environ, "JAX_PLATFORMS": "cpu", "SEGWALK_CACHE_DIR": str(root / "cache"), "HOME": str(root)}
+        res = subprocess.run(
+            [*_unprivileged(root), sys.executable, "-m", "segwalk_mjx.cli", "resume", str(store.path)],
+            capture_output=True,
+            text=True,
+            env=env,
+            cwd=str(root),
+        )
+        assert res.returncode == 2, res.stderr
+        assert res.stderr.count("\n") == 1 and "cannot write in results directory" in res.stderr, res.stderr
+        assert "chmod" in res.stderr and "Traceback" not in res.stderr
+        assert {p: p.stat().st_mtime_ns for p in store.path.rglob("*")} == before
+    finally:
+        for p in [root, *root.rglob("*")]:
+            os.chmod(p, 0o755 if p.is_dir() else 0o644)
+        import shutil
+
+        shutil.rmtree(root)
+
+
+def test_validate_prints_the_cost(capsys, good):
+    code, out, err = segwalk(capsys, "validate", good)
+    assert code == 0 and err == "", err
+    # 2 cases x 3 trials, chunks of 2 (calibration blocks of 3 streamed): 3 chunks x 2 x 2000 steps.
+    assert "cost: 1.2e+04 env-steps in 3 chunks" in out, out
+    assert "on disk" in out
+    assert "time on cpu" in out and "docs/bench/cpu" in out
+    assert "time on gpu (NVIDIA H100" in out and "docs/bench/h100_3seg_rough.json" in out
+    code, out, _ = segwalk(capsys, "validate", good, "--device", "cpu")
+    assert "time on cpu" in out and "time on gpu" not in out
+
+
+def test_validate_warns_on_absurd_sizes(capsys, good):
+    code, out, err = segwalk(capsys, "validate", good, "--trials", 10_000_000, "--chunk-size", 4)
+    assert code == 0  # valid, but:
+    assert "warning:" in err and "take ~" in err and ("days" in err or "years" in err), err
+    assert "files" in err
+    code, _, err = segwalk(capsys, "validate", good, "--chunk-size", 4096)
+    assert code == 0 and "padding" in err, err
+
+
+def test_run_on_complete_results_with_a_damaged_table(capsys, tmp_path, good):
+    import pandas as pd
+
+    from segwalk_mjx.sweep.store import atomic_write_parquet
+
+    store = started_dir(tmp_path / "res", good)
+    sweep = load_sweep(good)
+    record = atomic_write_parquet(store.trials_path, pd.DataFrame(sweep.trial_table(range(sweep.n_trials))))
+    manifest = json.loads(store.manifest_path.read_text())
+    manifest.update(status="complete", results={"trials": sweep.n_trials, "table": record})
+    store.write_manifest(manifest)
+    code, _, err = segwalk(capsys, "run", good, "--out", store.path)
+    assert code == 0 and "already holds the complete results" in err
+    with open(store.trials_path, "r+b") as f:
+        f.truncate(100)
+    code, _, err = segwalk(capsys, "run", good, "--out", store.path)
+    assert code == 2 and "trials.parquet is damaged (truncated (100 of" in err and "segwalk resume" in err, err
+    code, out, _ = segwalk(capsys, "status", store.path)
+    assert "complete but damaged" in out and "damaged: trials.parquet: truncated" in out, out
