@@ -10,7 +10,7 @@ def test_quick_bench_produces_the_full_table(tmp_path, capsys):
     assert main(["--quick", "--out", str(out)]) == 0
     record = json.loads(out.read_text())
     rows = {r["row"] for r in record["rows"]}
-    assert rows == {"a_engine", "b_bare_mjx_step", "c_cpu_mujoco_rollout", "d_cpu_reference_fsm"}
+    assert rows == {"a_engine", "a_engine_feet_only", "b_bare_mjx_step", "c_cpu_mujoco_rollout", "d_cpu_reference_fsm"}
     assert all(r["steps_per_s"] > 0 and r["diverged"] == 0 for r in record["rows"])
     (ratio,) = record["ratios"]
     assert ratio["vs_bare_mjx"] > 0 and ratio["vs_cpu_rollout"] > 0 and ratio["vs_cpu_reference"] > 0
