@@ -1,9 +1,10 @@
 """The sweep engine end to end, through the ``segwalk`` command in subprocesses.
 
-One tiny configuration for every run (3 segments, 6 s, 25 Hz observations) and two chunk sizes
-(4 and 7), so the rollout compiles twice per session; the subprocesses share one persistent
-compilation cache (``$SEGWALK_TEST_CACHE_DIR`` to keep it across sessions), so later runs load
-the compiled code in seconds.
+One tiny configuration for most runs (3 segments, 6 s, 25 Hz observations) and two chunk sizes
+(4 and 7); on CPU a chunk runs as sub-batches of 8 trials through one compiled program, so both
+share one compilation. The subprocesses share one persistent compilation cache
+(``$SEGWALK_TEST_CACHE_DIR`` to keep it across sessions), so later runs load the compiled code
+in seconds. A second configuration (100 trials of 1 s) runs chunk sizes 7, 16 and 100.
 
 The sweep: 2 terrains x 2 psi_max values = 4 cases x 8 trials, random delta_phi per trial,
 Phasers fitted on the first 5 trials of each case (chunk size 4 < 5 streams the calibration
@@ -248,5 +249,102 @@ def test_kill_and_resume(env, workdir, run4):
     pd.testing.assert_frame_equal(resumed, table(run4[0]), check_exact=True)
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["status"] == "complete" and len(manifest["sessions"]) == 2
+    # Same sub-batch sizes in both sessions, and no warning that the runtime changed.
+    assert manifest["sessions"][1]["batch_block"] == manifest["sessions"][0]["batch_block"] == {"3": 8}
+    assert "differs from the run's first" not in res.stderr
     entries = [json.loads(line) for line in ledger.read_text().splitlines()]
     assert sorted(e["chunk"] for e in entries) == list(range(manifest["counts"]["chunks"]))
+
+
+# 100 trials of 1 s with the physics of sweeps/quick.toml: before CPU sub-batches, chunk size 100
+# hung for ever here (two batched Choleskys in jaxlib's parallel LAPACK path deadlocked the
+# two-thread XLA pool) and chunk size 16 gave other numbers than 7.
+BIG_SWEEP = """
+[sweep]
+name = "big-chunks"
+seed = 11
+trials = 50
+chunk_size = 100
+duration_s = 1.0
+[robot]
+segments = 3
+[physics]
+iterations = 4
+ls_iterations = 8
+[terrain]
+kinds = ["flat", "rough"]
+[params]
+delta_phi = {uniform = [0.4, 0.7]}
+[metrics]
+transient_s = 0.2
+[output]
+timeseries_trials = 50
+"""
+
+
+@pytest.fixture(scope="module")
+def big_runs(env, workdir):
+    (workdir / "big.toml").write_text(BIG_SWEEP)
+    runs = {}
+    for size in (100, 7, 16):
+        out = workdir / f"big{size}"
+        t = time.time()
+        res = segwalk(
+            env, "run", workdir / "big.toml", "--out", out, "--chunk-size", size, "--no-progress", timeout=600
+        )
+        assert res.returncode == 0, res.stderr
+        print(f"100 trials at chunk size {size}: {time.time() - t:.1f} s")
+        runs[size] = out
+    return runs
+
+
+def test_large_chunk_finishes_and_any_chunk_size_gives_the_same_table(big_runs):
+    # The simulation is bit-identical: every kept time series (all 100 trials) at every chunk size.
+    for tid in range(100):
+        name = f"trial_{tid:06d}.npz"
+        with np.load(big_runs[7] / "timeseries" / name) as ref:
+            for size in (16, 100):
+                with np.load(big_runs[size] / "timeseries" / name) as z:
+                    assert z.files == ref.files
+                    for k in ref.files:
+                        assert np.array_equal(z[k], ref[k], equal_nan=ref[k].dtype.kind == "f"), (size, tid, k)
+    tables = {size: table(out) for size, out in big_runs.items()}
+    ref = tables[7]
+    assert np.array_equal(ref["trial_id"], np.arange(100))
+    assert np.isfinite(ref["speed_mps"]).all() and ref["phase_ok"].sum() >= 50  # real numbers compared
+    floats = ref.select_dtypes("float64").columns
+    for size in (16, 100):
+        other = tables[size]
+        assert list(other.columns) == list(ref.columns)
+        for col in ref.columns.difference(floats):
+            assert (other[col] == ref[col]).all(), (size, col)
+        # Host metrics (float64 numpy over per-case sub-batches of other sizes) agree to rounding.
+        x, y = ref[floats].to_numpy(), other[floats].to_numpy()
+        assert np.array_equal(np.isnan(x), np.isnan(y))
+        assert np.nanmax(np.abs(x - y) / np.maximum(np.abs(x), 1e-9)) < 1e-12, size
+    manifest = json.loads((big_runs[100] / "manifest.json").read_text())
+    assert manifest["counts"]["chunks"] == 1 and manifest["runtime"]["batch_block"] == {"3": 8}
+    dep = manifest["results_depend_on"]
+    assert dep["platform"] == "cpu" and dep["chunk_size_independent"] is True and dep["batch_block"] == {"3": 8}
+    assert "xla_cpu_max_isa" in dep["xla_flags"] and dep["versions"]["jaxlib"]
+
+
+def test_resume_keeps_the_recorded_sub_batch_size(env, workdir, big_runs):
+    """A run stopped after its last chunk: resume keeps the manifest's sub-batch sizes and says
+    when they differ from those its results were made with."""
+    import shutil
+
+    out = workdir / "big_resumed"
+    shutil.copytree(big_runs[16], out)
+    (out / "trials.parquet").unlink()
+    manifest = json.loads((out / "manifest.json").read_text())
+    manifest["status"] = "running"
+    manifest["runtime"]["batch_block"] = {"3": 4}
+    (out / "manifest.json").write_text(json.dumps(manifest))
+    res = segwalk(env, "resume", out, "--no-progress")
+    assert res.returncode == 0, res.stderr
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["sessions"][-1]["batch_block"] == {"3": 4}
+    assert manifest["sessions"][-1]["results_depend_on"]["batch_block"] == {"3": 4}
+    assert "differs from the run's first in batch_block" in res.stderr
+    pd.testing.assert_frame_equal(table(out), table(big_runs[16]), check_exact=True)  # rows as written

@@ -6,9 +6,11 @@ Flow of :func:`run_sweep` (``segwalk run``) and :func:`resume_sweep` (``segwalk 
    writable: one-line ``UserError``), locked, and ``manifest.json`` is written with status
    ``running``.
 2. Per segment count (one ``Simulator`` each, created once per process and cached by its
-   ``SimConfig``), the pending chunks run in the order of ``Sweep.chunks()``. Every rollout has
-   exactly ``chunk_size`` trials (a short chunk is padded by repeating its last trial and the
-   padding dropped), so each simulator compiles once.
+   ``SimConfig`` and sub-batch size), the pending chunks run in the order of ``Sweep.chunks()``.
+   On GPU every rollout has exactly ``chunk_size`` trials (a short chunk is padded by repeating
+   its last trial and the padding dropped), so each simulator compiles once; on CPU a chunk
+   runs as sub-batches of ``batch_block`` trials (``batch_blocks``), one compilation for any
+   chunk size.
 3. Phase calibration: a case's Phaser is fitted (``fit_phaser_from_obs``) on the observations of
    its first min(calibration_trials, trials) trials, which the chunk layout puts first in the
    group (see ``config``), so they are simulated as part of ordinary chunks and not twice. The
@@ -26,12 +28,14 @@ Flow of :func:`run_sweep` (``segwalk run``) and :func:`resume_sweep` (``segwalk 
    holding a case's block, which wait for its Phaser).
 5. At the end ``trials.parquet`` (all rows sorted by trial_id) and the completed manifest.
 
-Determinism: per-trial results depend only on (seed, trial_id, parameters). On x86 CPUs, XLA's
-vectorised code rounds differently in SIMD lanes and remainder loops when FMA is available,
-which made a trial's result depend on the batch size (and chaotic contact dynamics amplify a
-1-ulp difference within a second). :func:`configure_runtime` therefore adds
-``--xla_cpu_max_isa=AVX`` (no FMA) to ``XLA_FLAGS`` by default; with it, chunk sizes 4 and 7
-give bit-identical trials. ``deterministic_cpu=False`` (``--native-cpu-math``) turns it off.
+Determinism: per-trial results depend on (seed, trial_id, parameters) and on what the manifest's
+``results_depend_on`` records (platform, device kind, XLA flags, sub-batch sizes, versions).
+On CPU every trial runs through one program compiled for ``batch_block`` trials, so chunk size
+and batch position do not matter: bit-identical tables (README, "Reproducibility"). On x86 CPUs,
+XLA's vectorised code also rounds differently in SIMD lanes and remainder loops when FMA is
+available (and chaotic contact dynamics amplify a 1-ulp difference within a second), so
+:func:`configure_runtime` adds ``--xla_cpu_max_isa=AVX`` (no FMA) to ``XLA_FLAGS`` by default;
+``deterministic_cpu=False`` (``--native-cpu-math``) turns it off. ``resume`` keeps both.
 """
 
 from __future__ import annotations
@@ -377,11 +381,12 @@ class _Run:
         return self.collect(sim, self.launch(sim, ids, None), len(ids))
 
     def launch(self, sim, ids: np.ndarray, device):
-        """Start the rollout of ``ids`` (padded to chunk_size) on ``device`` (None: default)."""
+        """Start the rollout of ``ids`` (padded to chunk_size on GPU) on ``device`` (None: default)."""
         from segwalk_mjx.sim.rollout import trial_keys
 
-        size = self.sweep.chunk_size
         real = len(ids)
+        # Sub-batches (CPU) compile once for any length; the simulator pads to whole sub-batches.
+        size = real if sim.batch_block else self.sweep.chunk_size
         padded = np.concatenate([ids, np.full(size - real, ids[-1], dtype=np.int64)])
         values = self.sweep.trial_params(padded)
         params = ControllerParams(*[np.asarray(values[k], dtype=np.float32) for k in PARAM_NAMES])
