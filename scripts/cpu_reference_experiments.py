@@ -3,6 +3,7 @@
     python scripts/cpu_reference_experiments.py head-delay [--segments 3] [--trials 8]
     python scripts/cpu_reference_experiments.py iterations [--segments 3] [--trials 8]
     python scripts/cpu_reference_experiments.py roughness [--segments 3] [--trials 8]
+    python scripts/cpu_reference_experiments.py stairs-levers [--segments 3] [--trials 4]
 
 Both start every trial from the same random initial phases as the MJX engine
 (``Simulator.initial_states``) and step CPU MuJoCo with the plain-Python controller, which is the
@@ -108,13 +109,45 @@ def roughness(args):
         )
 
 
+def stairs_levers(args):
+    """Hexapod on the stairs (25 s, seed 1) under the levers quoted in docs/results/README.md."""
+    import dataclasses
+
+    from segwalk_mjx.metrics.body_frame import posture
+
+    base = RobotConfig(args.segments)
+    variants = [
+        ("Table I", base, ControllerParams()),
+        ("T_rise = T_fall = 0.3 s", base, ControllerParams(t_rise=0.3, t_fall=0.3)),
+        ("backbone 2.4 N m/rad", dataclasses.replace(base, backbone_stiffness=2.4), ControllerParams()),
+        ("delta_phi = 0.2 rad", base, ControllerParams(delta_phi=0.2)),
+        ("hip half-width 0.0402 m", base, ControllerParams()),
+    ]
+    for name, robot, params in variants:
+        saved = dims.HIP_HALF_WIDTH
+        if name.startswith("hip"):
+            dims.HIP_HALF_WIDTH = 0.0402  # the builder reads it at build time
+        try:
+            b = run_trials(SimConfig(robot=robot, duration=25.0), "stairs", args.trials, params, seed=1)
+        finally:
+            dims.HIP_HALF_WIDTH = saved
+        fell = []
+        for i in range(args.trials):
+            f = posture(b["seg_pos"][i], b["seg_zaxis"][i], b["ground_z"][i])
+            fell.append(bool(np.any((f["height"] < 0.05) | (np.abs(f["pitch"]) > 1.0) | (np.abs(f["roll"]) > 1.0))))
+        drift = np.abs(b["seg_pos"][:, :, :, 1].mean(-1)).max(axis=1)
+        print(f"{name}: fell {sum(fell)}/{args.trials}, max sideways drift {drift.round(2).tolist()} m")
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("experiment", choices=("head-delay", "iterations", "roughness"))
+    p.add_argument("experiment", choices=("head-delay", "iterations", "roughness", "stairs-levers"))
     p.add_argument("--segments", type=int, default=3)
     p.add_argument("--trials", type=int, default=8)
     args = p.parse_args()
-    {"head-delay": head_delay, "iterations": iterations, "roughness": roughness}[args.experiment](args)
+    experiments = {"head-delay": head_delay, "iterations": iterations, "roughness": roughness}
+    experiments["stairs-levers"] = stairs_levers
+    experiments[args.experiment](args)
 
 
 if __name__ == "__main__":

@@ -63,6 +63,12 @@ calibration_trials = 2
 """
 
 
+def _run_cpu(sweep, out, *extra, timeout, env=None):
+    """`segwalk run SWEEP --out OUT --device cpu EXTRA...` in a subprocess."""
+    cmd = [sys.executable, "-m", "segwalk_mjx.cli", "run", str(sweep), "--out", str(out), "--device", "cpu", *extra]
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env)
+
+
 def test_sweep_over_two_devices_gives_the_same_table(tmp_path):
     """`segwalk run --devices 2` hands whole chunks to each device: the table is bit-identical."""
     import os
@@ -73,21 +79,7 @@ def test_sweep_over_two_devices_gives_the_same_table(tmp_path):
     sweep.write_text(SWEEP)
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
     for out, extra in (("one", []), ("two", ["--devices", "2"])):
-        cmd = [
-            sys.executable,
-            "-m",
-            "segwalk_mjx.cli",
-            "run",
-            str(sweep),
-            "--out",
-            str(tmp_path / out),
-            "--device",
-            "cpu",
-            "--no-progress",
-            "--no-cache",
-            *extra,
-        ]
-        res = subprocess.run(cmd, capture_output=True, text=True, timeout=900, env=env)
+        res = _run_cpu(sweep, tmp_path / out, "--no-progress", "--no-cache", *extra, timeout=900, env=env)
         assert res.returncode == 0, res.stderr[-3000:]
     a = pd.read_parquet(tmp_path / "one" / "trials.parquet")
     b = pd.read_parquet(tmp_path / "two" / "trials.parquet")
@@ -98,22 +90,5 @@ def test_sweep_over_two_devices_gives_the_same_table(tmp_path):
 def test_devices_beyond_what_is_there_is_a_named_error(tmp_path):
     sweep = tmp_path / "s.toml"
     sweep.write_text(SWEEP)
-    res = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "segwalk_mjx.cli",
-            "run",
-            str(sweep),
-            "--out",
-            str(tmp_path / "x"),
-            "--device",
-            "cpu",
-            "--devices",
-            "64",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
+    res = _run_cpu(sweep, tmp_path / "x", "--devices", "64", timeout=300)
     assert res.returncode == 2 and "--devices=64" in res.stderr

@@ -148,29 +148,30 @@ def _add_leg(cfg: RobotConfig, hip, seg: int, side: int):
     foot.pos = [0, sgn * lp, 0]
     foot.mass = dims.FOOT_MASS
     foot.rgba = [0.1, 0.1, 0.1, 1]
-    foot.contype = 0  # feet touch the terrain (contype 1) but never each other
-    foot.conaffinity = 1
-    foot.condim = cfg.physics.foot_condim
-    foot.friction = [cfg.physics.friction, 0.005, 0.0001]
-    # Stiff contact so that ground penetration stays well below the legs' design sag.
-    foot.solref = [max(0.005, 2.5 * cfg.physics.timestep), 1.0]
+    _touches_terrain(foot, cfg)
     site = parent.add_site(name=f"{tag}_foot_site", pos=[0, sgn * lp, 0])
     site.type = mujoco.mjtGeom.mjGEOM_SPHERE
     site.size = [1.5 * dims.FOOT_RADIUS, 0, 0]
 
 
+def _touches_terrain(geom, cfg: RobotConfig):
+    """Make ``geom`` collide with the terrain (contype 1) but never with the robot itself."""
+    geom.contype = 0
+    geom.conaffinity = 1
+    geom.condim = cfg.physics.foot_condim
+    geom.friction = [cfg.physics.friction, 0.005, 0.0001]
+    # Stiff contact so that ground penetration stays well below the legs' design sag.
+    geom.solref = [max(0.005, 2.5 * cfg.physics.timestep), 1.0]
+
+
 def _contact_sphere(body, name, pos, cfg: RobotConfig):
-    """Massless sphere that collides with the terrain only (body contact)."""
+    """Massless, invisible sphere that collides with the terrain only (body contact)."""
     g = body.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_SPHERE)
     g.size = [dims.BODY_CONTACT_RADIUS, 0, 0]
     g.pos = list(pos)
     g.mass = 0.0
     g.rgba = [0.2, 0.2, 0.2, 0.0]
-    g.contype = 0
-    g.conaffinity = 1
-    g.condim = cfg.physics.foot_condim
-    g.friction = [cfg.physics.friction, 0.005, 0.0001]
-    g.solref = [max(0.005, 2.5 * cfg.physics.timestep), 1.0]
+    _touches_terrain(g, cfg)
     return g
 
 

@@ -119,15 +119,19 @@ def leg_piece_mass(leg_length: float = LEG_LENGTH) -> float:
     return box_mass((LEG_WIDTH, leg_length / LEG_PIECES, LEG_THICKNESS), STEEL_DENSITY)
 
 
+def leg_mass(leg_length: float = LEG_LENGTH) -> float:
+    """Mass (kg) of one leg: horn bracket, 3 steel pieces, foot."""
+    return LEG_BRACKET_MASS + LEG_PIECES * leg_piece_mass(leg_length) + FOOT_MASS
+
+
 def segment_mass(leg_length: float = LEG_LENGTH) -> float:
     """Mass (kg) of one segment: plates, 3 motors, 2 legs."""
-    leg = LEG_BRACKET_MASS + LEG_PIECES * leg_piece_mass(leg_length) + FOOT_MASS
-    return BACKBONE_PLATE_MASS + HIP_PLATE_MASS + 3 * MX64_MASS + 2 * leg
+    return BACKBONE_PLATE_MASS + HIP_PLATE_MASS + 3 * MX64_MASS + 2 * leg_mass(leg_length)
 
 
 LEG_PIECE_LENGTH = LEG_LENGTH / LEG_PIECES  # m
 LEG_PIECE_MASS = leg_piece_mass()  # kg
-LEG_MASS = LEG_BRACKET_MASS + LEG_PIECES * LEG_PIECE_MASS + FOOT_MASS  # kg, one leg
+LEG_MASS = leg_mass()  # kg, one leg
 SEGMENT_MASS = segment_mass()  # kg
 
 

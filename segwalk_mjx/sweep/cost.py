@@ -115,7 +115,7 @@ def estimate(sweep) -> Cost:
         trials = sum(c.trials for c in sweep.cases if c.n_segments == n and c.duration_s == duration)
         groups.append(Group(n, chunks, trials, cfg.n_steps, cfg.n_samples, duration))
     cs = sweep.chunk_size
-    env_steps = sum(g.chunks * cs * g.steps_per_trial for g in groups)
+    env_steps = sweep.env_steps()
     real = sum(g.trials * g.steps_per_trial for g in groups)
     n_chunks = sum(g.chunks for g in groups)
     n_cases = len(sweep.cases)

@@ -38,7 +38,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from segwalk_mjx.model.dims import SEGMENT_SPACING, STAIR_RISER, STAIR_TREAD
+from segwalk_mjx.model.dims import SEGMENT_SPACING, STAIR_RISER, STAIR_TREAD  # tread and riser: paper, line 298
 from segwalk_mjx.terrain.grid import DEFAULT_GRID, TerrainGrid
 
 FLOATING, FLAT, ROUGH, HILL, STAIRS = 0, 1, 2, 3, 4
@@ -51,8 +51,6 @@ ROUGH_CORR_LENGTH = SEGMENT_SPACING  # m, GP correlation length ("frequency ~ se
 HILL_MAX_SLOPE_DEG = 13.3  # degrees (paper)
 HILL_LENGTH = 2.4  # m, foot to foot: a 0.14 m hill, about 1.3 robot heights (reconstruction)
 HILL_START = 0.5  # m, earliest hill foot: just ahead of the head's feet (head starts at x = 0.3)
-STAIR_TREAD = STAIR_TREAD  # m (paper)
-STAIR_RISER = STAIR_RISER  # m (paper)
 STAIR_COUNT = 10  # up, then the same number down (paper)
 STAIR_START = 0.5  # m, earliest first riser
 START_SPREAD = STAIR_TREAD  # m, hill foot and first riser drawn uniformly in [start, start + one tread]
