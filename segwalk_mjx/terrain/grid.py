@@ -23,7 +23,7 @@ class TerrainGrid:
 
     x_min: float = -1.5
     x_max: float = 9.5  # m, 60 s at 0.15 m/s from the start still ends on the grid
-    y_half: float = 3.0  # m, room for heading drift: 45 s trials drifted up to 1.4 m sideways
+    y_half: float = 3.0  # m, room for heading drift (up to 1.1 m in 25 s, docs/MODEL.md)
     cell: float = 0.025
     z_max: float = 0.5  # MuJoCo hfield elevation size: height = data * z_max, data in [0, 1]
     base: float = 0.1  # depth of the hfield's solid base below z = 0
