@@ -155,6 +155,40 @@ def test_per_terrain_durations_group_chunks():
     assert any("must be a table" in m for m in errors_of({"terrain": {"duration_s": 5.0}}))
 
 
+def test_per_terrain_params_override_fixed_values_only_there():
+    s = make(
+        {
+            "terrain": {"kinds": ["flat", "hill"], "params": {"hill": {"t_rise": 0.3, "t_fall": 0.5}}},
+            "params": {"psi_max": [0.58, 0.6]},
+        }
+    )
+    rows = s.trial_params(np.concatenate([c.trial_ids for c in s.cases]))
+    terrain = np.repeat([c.terrain for c in s.cases], s.trials)
+    assert set(rows["t_rise"][terrain == "hill"]) == {0.3} and set(rows["t_fall"][terrain == "hill"]) == {0.5}
+    assert set(rows["t_rise"][terrain == "flat"]) == {ControllerParams().t_rise}
+    assert set(rows["psi_max"][terrain == "hill"]) == {0.58, 0.6}  # grid axes untouched
+    assert "t_rise=0.3" in s.cases[2].describe()
+    # a sweep without the key keeps its hash; with it, the hash changes
+    plain = {"terrain": {"kinds": ["flat", "hill"]}}
+    assert make(plain).hash == make({"terrain": {"kinds": ["flat", "hill"], "params": {}}}).hash
+    assert make(plain).hash != make({"terrain": {"kinds": ["flat", "hill"], "params": {"hill": {"t_rise": 0.3}}}}).hash
+
+
+@pytest.mark.parametrize(
+    "params, message",
+    [
+        ({"hill": {"t_rise": -1.0}}, "terrain.params.hill.t_rise=-1 outside allowed range [0, 10] s"),
+        ({"stairs": {"t_rise": 0.3}}, "terrain.params.stairs: 'stairs' is not in terrain.kinds"),
+        ({"hill": {"speed": 1.0}}, "unknown key terrain.params.hill.speed"),
+        ({"hill": 3.0}, "must be a table of terrain -> {parameter = number}"),
+        ({"hill": {"psi_max": 0.5}}, "params.psi_max=[0.58, 0.6] is a grid axis or drawn per trial"),
+    ],
+)
+def test_per_terrain_params_errors_name_the_field(params, message):
+    messages = errors_of({"terrain": {"kinds": ["flat", "hill"], "params": params}, "params": {"psi_max": [0.58, 0.6]}})
+    assert any(message in m for m in messages), messages
+
+
 def test_summary_mentions_counts():
     text = make({"params": {"t_fall": [0.1, 0.2]}}).summary()
     assert "cases 2" in text and "total trials 6" in text and "chunks" in text

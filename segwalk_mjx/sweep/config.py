@@ -21,7 +21,9 @@ defaults are listed. Unknown sections or keys are errors.
 ``[terrain]``
     ``kinds`` (list of names from ``TERRAIN_NAMES``, default ["flat"]); ``duration_s`` (table of
     terrain name -> seconds in (0, 3600], default {}: per-terrain trial length overriding
-    ``sweep.duration_s``, e.g. long enough to cross the hill and the stairs).
+    ``sweep.duration_s``, e.g. long enough to cross the hill and the stairs); ``params`` (table of
+    terrain name -> {parameter = number}, default {}: per-terrain values of fixed ``[params]``,
+    e.g. the paper's larger T_rise and T_fall on very rough ground, line 219).
 ``[params]``
     Any ``ControllerParams`` field; unnamed fields keep their defaults. A value is one of
     ``0.5`` (fixed), ``[0.1, 0.2]`` (grid axis), ``{range = [lo, hi], n = K}`` (grid axis of K
@@ -133,7 +135,7 @@ _SCHEMA: dict[str, dict[str, tuple[str, object]]] = {
         "heading_spread": ("float", _SIM_DEFAULTS.heading_spread),
         "max_speed": ("float", _SIM_DEFAULTS.max_speed),
     },
-    "terrain": {"kinds": ("str_list", ["flat"]), "duration_s": ("float_table", {})},
+    "terrain": {"kinds": ("str_list", ["flat"]), "duration_s": ("float_table", {}), "params": ("param_table", {})},
     "params": {name: ("param", getattr(ControllerParams(), name)) for name in PARAM_NAMES},
     "metrics": {
         "calibration_trials": ("int", 8),
@@ -186,13 +188,14 @@ class Case:
     first_trial: int
     trials: int
     duration_s: float  # s simulated per trial (terrain.duration_s, else sweep.duration_s)
+    terrain_params: dict = dataclasses.field(default_factory=dict)  # terrain.params of this terrain
 
     @property
     def trial_ids(self) -> np.ndarray:
         return np.arange(self.first_trial, self.first_trial + self.trials, dtype=np.int64)
 
     def describe(self) -> str:
-        grid = "".join(f", {k}={v:g}" for k, v in self.grid.items())
+        grid = "".join(f", {k}={v:g}" for k, v in {**self.terrain_params, **self.grid}.items())
         return f"case {self.case_id}: segments={self.n_segments}, terrain={self.terrain}{grid}"
 
 
@@ -238,6 +241,12 @@ class Sweep:
             for name, p in params.items()
             if p.kind == "grid"
         }
+        # Fixed parameters that a terrain overrides: the value per case.
+        self._case_fixed = {
+            name: np.array([c.terrain_params.get(name, p.values[0]) for c in cases], dtype=np.float64)
+            for name, p in params.items()
+            if p.kind == "fixed" and any(name in c.terrain_params for c in cases)
+        }
         self._case_segments = np.array([c.n_segments for c in cases], dtype=np.int64)
         self._case_terrain = np.array([TERRAIN_CODES[c.terrain] for c in cases], dtype=np.int32)
         self._chunks: list[Chunk] | None = None
@@ -282,7 +291,9 @@ class Sweep:
             draws = {p.name: d[:, j] for j, p in enumerate(uniform)}
         for name in PARAM_NAMES:
             p = self.params[name]
-            if p.kind == "fixed":
+            if name in self._case_fixed:
+                out[name] = self._case_fixed[name][cases]
+            elif p.kind == "fixed":
                 out[name] = np.full(len(ids), p.values[0], dtype=np.float64)
             elif p.kind == "grid":
                 out[name] = self._case_grid[name][cases]
@@ -439,6 +450,9 @@ def _group_chunk_count(cases: list[Case], m: int, cs: int) -> int:
 
 
 def sweep_hash(resolved: dict) -> str:
+    resolved = dict(resolved)
+    if not resolved.get("terrain", {}).get("params", True):  # keep the hash of sweeps made before the key
+        resolved["terrain"] = {k: v for k, v in resolved["terrain"].items() if k != "params"}
     text = json.dumps({"schema": SCHEMA_VERSION, **resolved}, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode()).hexdigest()
 
@@ -560,6 +574,14 @@ def _check_type(field: str, kind: str, value, errors: list[str]):
             errors.append(f"{field}={_show(value)} must be a table of finite numbers, e.g. {{hill = 40.0}}")
             return value if isinstance(value, dict) else {}
         return {k: float(v) for k, v in value.items()}
+    if kind == "param_table":
+        shape = "a table of terrain -> {parameter = number}, e.g. {hill = {t_rise = 0.3}}"
+        if not isinstance(value, dict) or not all(
+            isinstance(t, dict) and all(_is_num(v) and math.isfinite(v) for v in t.values()) for t in value.values()
+        ):
+            errors.append(f"{field}={_show(value)} must be {shape}")
+            return {}
+        return {k: {n: float(v) for n, v in t.items()} for k, t in value.items()}
     if kind == "str_list":
         if not isinstance(value, list) or not value or not all(isinstance(v, str) for v in value):
             errors.append(f"{field}={_show(value)} must be a non-empty array of strings")
@@ -663,6 +685,8 @@ def _check_ranges(resolved: dict, errors: list[str], bad: set[str]):
                 errors.append(f"terrain.duration_s: {k!r} is not a terrain; allowed: {', '.join(TERRAIN_NAMES)}")
             elif not 0 < v <= 3600:
                 errors.append(f"terrain.duration_s.{k}={v:g} outside allowed range (0, 3600] s")
+    if ok("terrain.params", "terrain.kinds"):
+        _check_terrain_params(resolved, errors)
     for key, value in resolved["physics"].items():  # one field at a time: every message
         if ok(f"physics.{key}"):
             try:
@@ -712,6 +736,29 @@ def _check_ranges(resolved: dict, errors: list[str], bad: set[str]):
         errors.append(f"output.timeseries_every={out['timeseries_every']} must be an integer >= 1")
 
 
+def _check_terrain_params(resolved: dict, errors: list[str]):
+    """Per-terrain values: a terrain of the sweep, a fixed parameter, inside its constant bounds."""
+    for terrain, values in resolved["terrain"]["params"].items():
+        where = f"terrain.params.{terrain}"
+        if terrain not in resolved["terrain"]["kinds"]:
+            errors.append(f"{where}: {terrain!r} is not in terrain.kinds {resolved['terrain']['kinds']}")
+            continue
+        for name, v in values.items():
+            if name not in PARAM_NAMES:
+                errors.append(f"unknown key {where}.{name}; allowed: the ControllerParams fields {', '.join(PARAM_NAMES)}")
+                continue
+            source = resolved["params"][name]
+            if not _is_num(source):
+                errors.append(
+                    f"{where}.{name}: params.{name}={_show(source)} is a grid axis or drawn per trial; "
+                    "a per-terrain value replaces only a fixed parameter"
+                )
+                continue
+            messages: list[str] = []
+            _parse_param(name, v, True, messages)
+            errors.extend(m.replace(f"params.{name}=", f"{where}.{name}=", 1) for m in messages)
+
+
 def _expand_cases(resolved: dict, specs: dict[str, ParamSpec], errors: list[str]) -> tuple[list[Case], int]:
     s = resolved["sweep"]
     grid_names = [n for n in PARAM_NAMES if specs[n].kind == "grid"]
@@ -750,7 +797,8 @@ def _expand_cases(resolved: dict, specs: dict[str, ParamSpec], errors: list[str]
                 cid = len(cases)
                 duration = resolved["terrain"]["duration_s"].get(terrain, s["duration_s"])
                 grid = dict(zip(grid_names, combo, strict=True))
-                cases.append(Case(cid, n, terrain, grid, cid * s["trials"], s["trials"], duration))
+                fixed = dict(resolved["terrain"]["params"].get(terrain, {}))
+                cases.append(Case(cid, n, terrain, grid, cid * s["trials"], s["trials"], duration, fixed))
     dropped = (len(combos) - len(combos_kept)) * len(resolved["robot"]["segments"]) * len(resolved["terrain"]["kinds"])
     return cases, dropped
 
@@ -821,6 +869,8 @@ def _fixed_params(sweep: Sweep, trial_ids: np.ndarray) -> dict[str, np.ndarray]:
         p = sweep.params[name]
         if p.kind == "grid":
             out[name] = sweep._case_grid[name][cases]
+        elif name in sweep._case_fixed:
+            out[name] = sweep._case_fixed[name][cases]
         else:
             out[name] = np.full(len(trial_ids), p.values[0], dtype=np.float64)
     return out
