@@ -5,7 +5,8 @@ The tiny sweep (built once per test session by :func:`build_tiny_results`, also 
 parameter figure is drawn), 2 trials per case, 6 s, chunks of 4 trials. The two trials of the rough / delta_phi = 0.6
 case start with NaN velocities (the engine's testing hook), so that case is all diverged with NaN
 metrics and a failed Phaser; it is also the rough reference case (closest to Table I defaults),
-so the "no usable trial" paths of Figs. 1 and 2 run. Two rollouts of 4 trials: one compile,
+so the "no usable trial" paths of Figs. 1 and 2 run. Rough trials use T_rise = 0.12 s
+(``terrain.params``), which the report's header names. Two rollouts of 4 trials: one compile,
 shared with the tour notebook's test through a session JAX compilation cache.
 """
 
@@ -39,6 +40,7 @@ segments = [3]
 
 [terrain]
 kinds = ["flat", "rough"]
+params = { rough = { t_rise = 0.12 } }
 
 [params]
 delta_phi = [0.5, 0.6]
@@ -133,6 +135,8 @@ def test_tiny_sweep_has_the_cases_the_report_tests_need(tiny_dir):
     assert df.loc[df["trial_id"].isin(ALL_DIVERGED_TRIALS), "diverged"].all()
     assert not df.loc[~df["trial_id"].isin(ALL_DIVERGED_TRIALS), "diverged"].any()
     assert len(list((tiny_dir / "timeseries").glob("trial_*.npz"))) == 8
+    assert set(df.loc[df["terrain"] == "rough", "t_rise"]) == {0.12}  # terrain.params reaches the trials
+    assert set(df.loc[df["terrain"] == "flat", "t_rise"]) == {0.1}
 
 
 def test_report_writes_every_figure_and_references_it(reported):
@@ -148,6 +152,7 @@ def test_report_writes_every_figure_and_references_it(reported):
     for section in ("## 1. Synchronisation", "## 2. Terrain robustness", "### 3a.", "### 3b.", "### 3c."):
         assert section in report
     assert "delta_phi" in report
+    assert "| parameters on rough | t_rise = 0.12 (terrain.params; every other terrain: [params]) |" in report
 
 
 def test_report_tables_match_the_trials_table(reported):

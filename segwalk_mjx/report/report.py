@@ -468,6 +468,12 @@ def _header(results: Results) -> str:
         f"| duration per trial | {_fmt(s.get('duration_s', math.nan))} s"
         + "".join(f", {k} {_fmt(v)} s" for k, v in ((sweep.get("terrain") or {}).get("duration_s") or {}).items())
         + " |",
+        *[
+            f"| parameters on {terrain} | "
+            + ", ".join(f"{k} = {_fmt(v)}" for k, v in values.items())
+            + " (terrain.params; every other terrain: [params]) |"
+            for terrain, values in ((sweep.get("terrain") or {}).get("params") or {}).items()
+        ],
         f"| seed | {m.get('seed', s.get('seed', '?'))} |",
         f"| device | {device_text} |",
         f"| run time | {run_time} |",
