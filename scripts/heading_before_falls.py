@@ -17,6 +17,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from segwalk_mjx.report.report import load_results
+
 
 def smoothed_heading_deg(seg_pos: np.ndarray, time: np.ndarray, window_s: float = 2.0) -> tuple:
     """(heading deg, time s) of a (T, N, 3) segment-position series, moving mean over ``window_s``."""
@@ -33,7 +35,7 @@ def main(argv=None) -> int:
     p.add_argument("--terrain", nargs="*", default=None, help="terrains to show (default: all)")
     p.add_argument("--times", type=float, nargs="+", default=[3, 6, 9, 12, 15, 18], help="sample times, s")
     args = p.parse_args(argv)
-    trials = pd.read_parquet(args.results_dir / "trials.parquet").set_index("trial_id")
+    trials = load_results(args.results_dir).trials.set_index("trial_id")  # a partial run: its chunk tables
     rows = []
     for path in sorted((args.results_dir / "timeseries").glob("trial_*.npz")):
         z = np.load(path)
