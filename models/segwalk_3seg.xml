@@ -272,9 +272,9 @@
           <joint name="seg0_yaw" range="-0.6 0.6" armature="0.004" damping="0.893716" axis="0 0 -1" limited="true"/>
           <geom name="seg0_hip_plate" size="0.03 0.0402 0.0015" type="box" contype="0" conaffinity="0" rgba="0.9 0.75 0.3 1" mass="0.0179453"/>
           <geom name="seg0_roll_motor_L" size="0.0205 0.0201 0.03055" pos="0 0.0201 0.01805" type="box" contype="0" conaffinity="0" rgba="0.15 0.15 0.15 1" mass="0.126"/>
-          <geom name="seg0_L_belly" size="0.015" pos="0 0.0201 0.0025" contype="0" friction="0.8" solref="0.005" rgba="0.2 0.2 0.2 0" mass="0"/>
+          <geom name="seg0_L_belly" size="0.015" pos="0 0.0201 0.0025" contype="0" solref="0.005" rgba="0.2 0.2 0.2 0" mass="0"/>
           <geom name="seg0_roll_motor_R" size="0.0205 0.0201 0.03055" pos="0 -0.0201 0.01805" type="box" contype="0" conaffinity="0" rgba="0.15 0.15 0.15 1" mass="0.126"/>
-          <geom name="seg0_R_belly" size="0.015" pos="0 -0.0201 0.0025" contype="0" friction="0.8" solref="0.005" rgba="0.2 0.2 0.2 0" mass="0"/>
+          <geom name="seg0_R_belly" size="0.015" pos="0 -0.0201 0.0025" contype="0" solref="0.005" rgba="0.2 0.2 0.2 0" mass="0"/>
           <body name="seg0_L_leg1" pos="0 0.0201 0">
             <joint name="seg0_L_roll" range="-1.5708 1.5708" armature="0.004" damping="0.893716" axis="1 0 0" limited="true"/>
             <geom name="seg0_L_bracket" size="0.015 0.015 0.0015" type="box" contype="0" conaffinity="0" rgba="0.9 0.5 0.1 1" mass="0.003348"/>
@@ -285,7 +285,7 @@
               <body name="seg0_L_leg3" pos="0 0.0385 0">
                 <joint name="seg0_L_flex2" stiffness="3.45217" range="-0.8 0.8" armature="0.0001" damping="0.05" axis="1 0 0" limited="true"/>
                 <geom name="seg0_L_piece3" size="0.006 0.01925 0.00075" pos="0 0.01925 0" type="box" contype="0" conaffinity="0" rgba="0.35 0.38 0.42 1" mass="0.005544"/>
-                <geom name="seg0_L_foot" size="0.01" pos="0 0.0385 0" contype="0" friction="0.8" solref="0.005" rgba="0.1 0.1 0.1 1" mass="0.0051941"/>
+                <geom name="seg0_L_foot" size="0.01" pos="0 0.0385 0" contype="0" solref="0.005" rgba="0.1 0.1 0.1 1" mass="0.0051941"/>
                 <site name="seg0_L_foot_site" size="0.015" pos="0 0.0385 0"/>
               </body>
             </body>
@@ -300,7 +300,7 @@
               <body name="seg0_R_leg3" pos="0 -0.0385 0">
                 <joint name="seg0_R_flex2" stiffness="3.45217" range="-0.8 0.8" armature="0.0001" damping="0.05" axis="-1 0 0" limited="true"/>
                 <geom name="seg0_R_piece3" size="0.006 0.01925 0.00075" pos="0 -0.01925 0" type="box" contype="0" conaffinity="0" rgba="0.35 0.38 0.42 1" mass="0.005544"/>
-                <geom name="seg0_R_foot" size="0.01" pos="0 -0.0385 0" contype="0" friction="0.8" solref="0.005" rgba="0.1 0.1 0.1 1" mass="0.0051941"/>
+                <geom name="seg0_R_foot" size="0.01" pos="0 -0.0385 0" contype="0" solref="0.005" rgba="0.1 0.1 0.1 1" mass="0.0051941"/>
                 <site name="seg0_R_foot_site" size="0.015" pos="0 -0.0385 0"/>
               </body>
             </body>
@@ -315,9 +315,9 @@
           <joint name="seg2_yaw" range="-0.6 0.6" armature="0.004" damping="0.893716" axis="0 0 -1" limited="true"/>
           <geom name="seg2_hip_plate" size="0.03 0.0402 0.0015" type="box" contype="0" conaffinity="0" rgba="0.9 0.75 0.3 1" mass="0.0179453"/>
           <geom name="seg2_roll_motor_L" size="0.0205 0.0201 0.03055" pos="0 0.0201 0.01805" type="box" contype="0" conaffinity="0" rgba="0.15 0.15 0.15 1" mass="0.126"/>
-          <geom name="seg2_L_belly" size="0.015" pos="0 0.0201 0.0025" contype="0" friction="0.8" solref="0.005" rgba="0.2 0.2 0.2 0" mass="0"/>
+          <geom name="seg2_L_belly" size="0.015" pos="0 0.0201 0.0025" contype="0" solref="0.005" rgba="0.2 0.2 0.2 0" mass="0"/>
           <geom name="seg2_roll_motor_R" size="0.0205 0.0201 0.03055" pos="0 -0.0201 0.01805" type="box" contype="0" conaffinity="0" rgba="0.15 0.15 0.15 1" mass="0.126"/>
-          <geom name="seg2_R_belly" size="0.015" pos="0 -0.0201 0.0025" contype="0" friction="0.8" solref="0.005" rgba="0.2 0.2 0.2 0" mass="0"/>
+          <geom name="seg2_R_belly" size="0.015" pos="0 -0.0201 0.0025" contype="0" solref="0.005" rgba="0.2 0.2 0.2 0" mass="0"/>
           <body name="seg2_L_leg1" pos="0 0.0201 0">
             <joint name="seg2_L_roll" range="-1.5708 1.5708" armature="0.004" damping="0.893716" axis="1 0 0" limited="true"/>
             <geom name="seg2_L_bracket" size="0.015 0.015 0.0015" type="box" contype="0" conaffinity="0" rgba="0.9 0.5 0.1 1" mass="0.003348"/>
@@ -328,7 +328,7 @@
               <body name="seg2_L_leg3" pos="0 0.0385 0">
                 <joint name="seg2_L_flex2" stiffness="3.45217" range="-0.8 0.8" armature="0.0001" damping="0.05" axis="1 0 0" limited="true"/>
                 <geom name="seg2_L_piece3" size="0.006 0.01925 0.00075" pos="0 0.01925 0" type="box" contype="0" conaffinity="0" rgba="0.35 0.38 0.42 1" mass="0.005544"/>
-                <geom name="seg2_L_foot" size="0.01" pos="0 0.0385 0" contype="0" friction="0.8" solref="0.005" rgba="0.1 0.1 0.1 1" mass="0.0051941"/>
+                <geom name="seg2_L_foot" size="0.01" pos="0 0.0385 0" contype="0" solref="0.005" rgba="0.1 0.1 0.1 1" mass="0.0051941"/>
                 <site name="seg2_L_foot_site" size="0.015" pos="0 0.0385 0"/>
               </body>
             </body>
@@ -343,7 +343,7 @@
               <body name="seg2_R_leg3" pos="0 -0.0385 0">
                 <joint name="seg2_R_flex2" stiffness="3.45217" range="-0.8 0.8" armature="0.0001" damping="0.05" axis="-1 0 0" limited="true"/>
                 <geom name="seg2_R_piece3" size="0.006 0.01925 0.00075" pos="0 -0.01925 0" type="box" contype="0" conaffinity="0" rgba="0.35 0.38 0.42 1" mass="0.005544"/>
-                <geom name="seg2_R_foot" size="0.01" pos="0 -0.0385 0" contype="0" friction="0.8" solref="0.005" rgba="0.1 0.1 0.1 1" mass="0.0051941"/>
+                <geom name="seg2_R_foot" size="0.01" pos="0 -0.0385 0" contype="0" solref="0.005" rgba="0.1 0.1 0.1 1" mass="0.0051941"/>
                 <site name="seg2_R_foot_site" size="0.015" pos="0 -0.0385 0"/>
               </body>
             </body>
@@ -354,9 +354,9 @@
         <joint name="seg1_yaw" range="-0.6 0.6" armature="0.004" damping="0.893716" axis="0 0 -1" limited="true"/>
         <geom name="seg1_hip_plate" size="0.03 0.0402 0.0015" type="box" contype="0" conaffinity="0" rgba="0.9 0.75 0.3 1" mass="0.0179453"/>
         <geom name="seg1_roll_motor_L" size="0.0205 0.0201 0.03055" pos="0 0.0201 0.01805" type="box" contype="0" conaffinity="0" rgba="0.15 0.15 0.15 1" mass="0.126"/>
-        <geom name="seg1_L_belly" size="0.015" pos="0 0.0201 0.0025" contype="0" friction="0.8" solref="0.005" rgba="0.2 0.2 0.2 0" mass="0"/>
+        <geom name="seg1_L_belly" size="0.015" pos="0 0.0201 0.0025" contype="0" solref="0.005" rgba="0.2 0.2 0.2 0" mass="0"/>
         <geom name="seg1_roll_motor_R" size="0.0205 0.0201 0.03055" pos="0 -0.0201 0.01805" type="box" contype="0" conaffinity="0" rgba="0.15 0.15 0.15 1" mass="0.126"/>
-        <geom name="seg1_R_belly" size="0.015" pos="0 -0.0201 0.0025" contype="0" friction="0.8" solref="0.005" rgba="0.2 0.2 0.2 0" mass="0"/>
+        <geom name="seg1_R_belly" size="0.015" pos="0 -0.0201 0.0025" contype="0" solref="0.005" rgba="0.2 0.2 0.2 0" mass="0"/>
         <body name="seg1_L_leg1" pos="0 0.0201 0">
           <joint name="seg1_L_roll" range="-1.5708 1.5708" armature="0.004" damping="0.893716" axis="1 0 0" limited="true"/>
           <geom name="seg1_L_bracket" size="0.015 0.015 0.0015" type="box" contype="0" conaffinity="0" rgba="0.9 0.5 0.1 1" mass="0.003348"/>
@@ -367,7 +367,7 @@
             <body name="seg1_L_leg3" pos="0 0.0385 0">
               <joint name="seg1_L_flex2" stiffness="3.45217" range="-0.8 0.8" armature="0.0001" damping="0.05" axis="1 0 0" limited="true"/>
               <geom name="seg1_L_piece3" size="0.006 0.01925 0.00075" pos="0 0.01925 0" type="box" contype="0" conaffinity="0" rgba="0.35 0.38 0.42 1" mass="0.005544"/>
-              <geom name="seg1_L_foot" size="0.01" pos="0 0.0385 0" contype="0" friction="0.8" solref="0.005" rgba="0.1 0.1 0.1 1" mass="0.0051941"/>
+              <geom name="seg1_L_foot" size="0.01" pos="0 0.0385 0" contype="0" solref="0.005" rgba="0.1 0.1 0.1 1" mass="0.0051941"/>
               <site name="seg1_L_foot_site" size="0.015" pos="0 0.0385 0"/>
             </body>
           </body>
@@ -382,7 +382,7 @@
             <body name="seg1_R_leg3" pos="0 -0.0385 0">
               <joint name="seg1_R_flex2" stiffness="3.45217" range="-0.8 0.8" armature="0.0001" damping="0.05" axis="-1 0 0" limited="true"/>
               <geom name="seg1_R_piece3" size="0.006 0.01925 0.00075" pos="0 -0.01925 0" type="box" contype="0" conaffinity="0" rgba="0.35 0.38 0.42 1" mass="0.005544"/>
-              <geom name="seg1_R_foot" size="0.01" pos="0 -0.0385 0" contype="0" friction="0.8" solref="0.005" rgba="0.1 0.1 0.1 1" mass="0.0051941"/>
+              <geom name="seg1_R_foot" size="0.01" pos="0 -0.0385 0" contype="0" solref="0.005" rgba="0.1 0.1 0.1 1" mass="0.0051941"/>
               <site name="seg1_R_foot_site" size="0.015" pos="0 -0.0385 0"/>
             </body>
           </body>

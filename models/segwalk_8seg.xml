@@ -280,9 +280,9 @@
               <joint name="seg0_yaw" range="-0.6 0.6" armature="0.004" damping="0.893716" axis="0 0 -1" limited="true"/>
               <geom name="seg0_hip_plate" size="0.03 0.0402 0.0015" type="box" contype="0" conaffinity="0" rgba="0.9 0.75 0.3 1" mass="0.0179453"/>
               <geom name="seg0_roll_motor_L" size="0.0205 0.0201 0.03055" pos="0 0.0201 0.01805" type="box" contype="0" conaffinity="0" rgba="0.15 0.15 0.15 1" mass="0.126"/>
-              <geom name="seg0_L_belly" size="0.015" pos="0 0.0201 0.0025" contype="0" friction="0.8" solref="0.005" rgba="0.2 0.2 0.2 0" mass="0"/>
+              <geom name="seg0_L_belly" size="0.015" pos="0 0.0201 0.0025" contype="0" solref="0.005" rgba="0.2 0.2 0.2 0" mass="0"/>
               <geom name="seg0_roll_motor_R" size="0.0205 0.0201 0.03055" pos="0 -0.0201 0.01805" type="box" contype="0" conaffinity="0" rgba="0.15 0.15 0.15 1" mass="0.126"/>
-              <geom name="seg0_R_belly" size="0.015" pos="0 -0.0201 0.0025" contype="0" friction="0.8" solref="0.005" rgba="0.2 0.2 0.2 0" mass="0"/>
+              <geom name="seg0_R_belly" size="0.015" pos="0 -0.0201 0.0025" contype="0" solref="0.005" rgba="0.2 0.2 0.2 0" mass="0"/>
               <body name="seg0_L_leg1" pos="0 0.0201 0">
                 <joint name="seg0_L_roll" range="-1.5708 1.5708" armature="0.004" damping="0.893716" axis="1 0 0" limited="true"/>
                 <geom name="seg0_L_bracket" size="0.015 0.015 0.0015" type="box" contype="0" conaffinity="0" rgba="0.9 0.5 0.1 1" mass="0.003348"/>
@@ -293,7 +293,7 @@
                   <body name="seg0_L_leg3" pos="0 0.0385 0">
                     <joint name="seg0_L_flex2" stiffness="3.45217" range="-0.8 0.8" armature="0.0001" damping="0.05" axis="1 0 0" limited="true"/>
                     <geom name="seg0_L_piece3" size="0.006 0.01925 0.00075" pos="0 0.01925 0" type="box" contype="0" conaffinity="0" rgba="0.35 0.38 0.42 1" mass="0.005544"/>
-                    <geom name="seg0_L_foot" size="0.01" pos="0 0.0385 0" contype="0" friction="0.8" solref="0.005" rgba="0.1 0.1 0.1 1" mass="0.0051941"/>
+                    <geom name="seg0_L_foot" size="0.01" pos="0 0.0385 0" contype="0" solref="0.005" rgba="0.1 0.1 0.1 1" mass="0.0051941"/>
                     <site name="seg0_L_foot_site" size="0.015" pos="0 0.0385 0"/>
                   </body>
                 </body>
@@ -308,7 +308,7 @@
                   <body name="seg0_R_leg3" pos="0 -0.0385 0">
                     <joint name="seg0_R_flex2" stiffness="3.45217" range="-0.8 0.8" armature="0.0001" damping="0.05" axis="-1 0 0" limited="true"/>
                     <geom name="seg0_R_piece3" size="0.006 0.01925 0.00075" pos="0 -0.01925 0" type="box" contype="0" conaffinity="0" rgba="0.35 0.38 0.42 1" mass="0.005544"/>
-                    <geom name="seg0_R_foot" size="0.01" pos="0 -0.0385 0" contype="0" friction="0.8" solref="0.005" rgba="0.1 0.1 0.1 1" mass="0.0051941"/>
+                    <geom name="seg0_R_foot" size="0.01" pos="0 -0.0385 0" contype="0" solref="0.005" rgba="0.1 0.1 0.1 1" mass="0.0051941"/>
                     <site name="seg0_R_foot_site" size="0.015" pos="0 -0.0385 0"/>
                   </body>
                 </body>
@@ -319,9 +319,9 @@
             <joint name="seg1_yaw" range="-0.6 0.6" armature="0.004" damping="0.893716" axis="0 0 -1" limited="true"/>
             <geom name="seg1_hip_plate" size="0.03 0.0402 0.0015" type="box" contype="0" conaffinity="0" rgba="0.9 0.75 0.3 1" mass="0.0179453"/>
             <geom name="seg1_roll_motor_L" size="0.0205 0.0201 0.03055" pos="0 0.0201 0.01805" type="box" contype="0" conaffinity="0" rgba="0.15 0.15 0.15 1" mass="0.126"/>
-            <geom name="seg1_L_belly" size="0.015" pos="0 0.0201 0.0025" contype="0" friction="0.8" solref="0.005" rgba="0.2 0.2 0.2 0" mass="0"/>
+            <geom name="seg1_L_belly" size="0.015" pos="0 0.0201 0.0025" contype="0" solref="0.005" rgba="0.2 0.2 0.2 0" mass="0"/>
             <geom name="seg1_roll_motor_R" size="0.0205 0.0201 0.03055" pos="0 -0.0201 0.01805" type="box" contype="0" conaffinity="0" rgba="0.15 0.15 0.15 1" mass="0.126"/>
-            <geom name="seg1_R_belly" size="0.015" pos="0 -0.0201 0.0025" contype="0" friction="0.8" solref="0.005" rgba="0.2 0.2 0.2 0" mass="0"/>
+            <geom name="seg1_R_belly" size="0.015" pos="0 -0.0201 0.0025" contype="0" solref="0.005" rgba="0.2 0.2 0.2 0" mass="0"/>
             <body name="seg1_L_leg1" pos="0 0.0201 0">
               <joint name="seg1_L_roll" range="-1.5708 1.5708" armature="0.004" damping="0.893716" axis="1 0 0" limited="true"/>
               <geom name="seg1_L_bracket" size="0.015 0.015 0.0015" type="box" contype="0" conaffinity="0" rgba="0.9 0.5 0.1 1" mass="0.003348"/>
@@ -332,7 +332,7 @@
                 <body name="seg1_L_leg3" pos="0 0.0385 0">
                   <joint name="seg1_L_flex2" stiffness="3.45217" range="-0.8 0.8" armature="0.0001" damping="0.05" axis="1 0 0" limited="true"/>
                   <geom name="seg1_L_piece3" size="0.006 0.01925 0.00075" pos="0 0.01925 0" type="box" contype="0" conaffinity="0" rgba="0.35 0.38 0.42 1" mass="0.005544"/>
-                  <geom name="seg1_L_foot" size="0.01" pos="0 0.0385 0" contype="0" friction="0.8" solref="0.005" rgba="0.1 0.1 0.1 1" mass="0.0051941"/>
+                  <geom name="seg1_L_foot" size="0.01" pos="0 0.0385 0" contype="0" solref="0.005" rgba="0.1 0.1 0.1 1" mass="0.0051941"/>
                   <site name="seg1_L_foot_site" size="0.015" pos="0 0.0385 0"/>
                 </body>
               </body>
@@ -347,7 +347,7 @@
                 <body name="seg1_R_leg3" pos="0 -0.0385 0">
                   <joint name="seg1_R_flex2" stiffness="3.45217" range="-0.8 0.8" armature="0.0001" damping="0.05" axis="-1 0 0" limited="true"/>
                   <geom name="seg1_R_piece3" size="0.006 0.01925 0.00075" pos="0 -0.01925 0" type="box" contype="0" conaffinity="0" rgba="0.35 0.38 0.42 1" mass="0.005544"/>
-                  <geom name="seg1_R_foot" size="0.01" pos="0 -0.0385 0" contype="0" friction="0.8" solref="0.005" rgba="0.1 0.1 0.1 1" mass="0.0051941"/>
+                  <geom name="seg1_R_foot" size="0.01" pos="0 -0.0385 0" contype="0" solref="0.005" rgba="0.1 0.1 0.1 1" mass="0.0051941"/>
                   <site name="seg1_R_foot_site" size="0.015" pos="0 -0.0385 0"/>
                 </body>
               </body>
@@ -358,9 +358,9 @@
           <joint name="seg2_yaw" range="-0.6 0.6" armature="0.004" damping="0.893716" axis="0 0 -1" limited="true"/>
           <geom name="seg2_hip_plate" size="0.03 0.0402 0.0015" type="box" contype="0" conaffinity="0" rgba="0.9 0.75 0.3 1" mass="0.0179453"/>
           <geom name="seg2_roll_motor_L" size="0.0205 0.0201 0.03055" pos="0 0.0201 0.01805" type="box" contype="0" conaffinity="0" rgba="0.15 0.15 0.15 1" mass="0.126"/>
-          <geom name="seg2_L_belly" size="0.015" pos="0 0.0201 0.0025" contype="0" friction="0.8" solref="0.005" rgba="0.2 0.2 0.2 0" mass="0"/>
+          <geom name="seg2_L_belly" size="0.015" pos="0 0.0201 0.0025" contype="0" solref="0.005" rgba="0.2 0.2 0.2 0" mass="0"/>
           <geom name="seg2_roll_motor_R" size="0.0205 0.0201 0.03055" pos="0 -0.0201 0.01805" type="box" contype="0" conaffinity="0" rgba="0.15 0.15 0.15 1" mass="0.126"/>
-          <geom name="seg2_R_belly" size="0.015" pos="0 -0.0201 0.0025" contype="0" friction="0.8" solref="0.005" rgba="0.2 0.2 0.2 0" mass="0"/>
+          <geom name="seg2_R_belly" size="0.015" pos="0 -0.0201 0.0025" contype="0" solref="0.005" rgba="0.2 0.2 0.2 0" mass="0"/>
           <body name="seg2_L_leg1" pos="0 0.0201 0">
             <joint name="seg2_L_roll" range="-1.5708 1.5708" armature="0.004" damping="0.893716" axis="1 0 0" limited="true"/>
             <geom name="seg2_L_bracket" size="0.015 0.015 0.0015" type="box" contype="0" conaffinity="0" rgba="0.9 0.5 0.1 1" mass="0.003348"/>
@@ -371,7 +371,7 @@
               <body name="seg2_L_leg3" pos="0 0.0385 0">
                 <joint name="seg2_L_flex2" stiffness="3.45217" range="-0.8 0.8" armature="0.0001" damping="0.05" axis="1 0 0" limited="true"/>
                 <geom name="seg2_L_piece3" size="0.006 0.01925 0.00075" pos="0 0.01925 0" type="box" contype="0" conaffinity="0" rgba="0.35 0.38 0.42 1" mass="0.005544"/>
-                <geom name="seg2_L_foot" size="0.01" pos="0 0.0385 0" contype="0" friction="0.8" solref="0.005" rgba="0.1 0.1 0.1 1" mass="0.0051941"/>
+                <geom name="seg2_L_foot" size="0.01" pos="0 0.0385 0" contype="0" solref="0.005" rgba="0.1 0.1 0.1 1" mass="0.0051941"/>
                 <site name="seg2_L_foot_site" size="0.015" pos="0 0.0385 0"/>
               </body>
             </body>
@@ -386,7 +386,7 @@
               <body name="seg2_R_leg3" pos="0 -0.0385 0">
                 <joint name="seg2_R_flex2" stiffness="3.45217" range="-0.8 0.8" armature="0.0001" damping="0.05" axis="-1 0 0" limited="true"/>
                 <geom name="seg2_R_piece3" size="0.006 0.01925 0.00075" pos="0 -0.01925 0" type="box" contype="0" conaffinity="0" rgba="0.35 0.38 0.42 1" mass="0.005544"/>
-                <geom name="seg2_R_foot" size="0.01" pos="0 -0.0385 0" contype="0" friction="0.8" solref="0.005" rgba="0.1 0.1 0.1 1" mass="0.0051941"/>
+                <geom name="seg2_R_foot" size="0.01" pos="0 -0.0385 0" contype="0" solref="0.005" rgba="0.1 0.1 0.1 1" mass="0.0051941"/>
                 <site name="seg2_R_foot_site" size="0.015" pos="0 -0.0385 0"/>
               </body>
             </body>
@@ -413,9 +413,9 @@
                 <joint name="seg7_yaw" range="-0.6 0.6" armature="0.004" damping="0.893716" axis="0 0 -1" limited="true"/>
                 <geom name="seg7_hip_plate" size="0.03 0.0402 0.0015" type="box" contype="0" conaffinity="0" rgba="0.9 0.75 0.3 1" mass="0.0179453"/>
                 <geom name="seg7_roll_motor_L" size="0.0205 0.0201 0.03055" pos="0 0.0201 0.01805" type="box" contype="0" conaffinity="0" rgba="0.15 0.15 0.15 1" mass="0.126"/>
-                <geom name="seg7_L_belly" size="0.015" pos="0 0.0201 0.0025" contype="0" friction="0.8" solref="0.005" rgba="0.2 0.2 0.2 0" mass="0"/>
+                <geom name="seg7_L_belly" size="0.015" pos="0 0.0201 0.0025" contype="0" solref="0.005" rgba="0.2 0.2 0.2 0" mass="0"/>
                 <geom name="seg7_roll_motor_R" size="0.0205 0.0201 0.03055" pos="0 -0.0201 0.01805" type="box" contype="0" conaffinity="0" rgba="0.15 0.15 0.15 1" mass="0.126"/>
-                <geom name="seg7_R_belly" size="0.015" pos="0 -0.0201 0.0025" contype="0" friction="0.8" solref="0.005" rgba="0.2 0.2 0.2 0" mass="0"/>
+                <geom name="seg7_R_belly" size="0.015" pos="0 -0.0201 0.0025" contype="0" solref="0.005" rgba="0.2 0.2 0.2 0" mass="0"/>
                 <body name="seg7_L_leg1" pos="0 0.0201 0">
                   <joint name="seg7_L_roll" range="-1.5708 1.5708" armature="0.004" damping="0.893716" axis="1 0 0" limited="true"/>
                   <geom name="seg7_L_bracket" size="0.015 0.015 0.0015" type="box" contype="0" conaffinity="0" rgba="0.9 0.5 0.1 1" mass="0.003348"/>
@@ -426,7 +426,7 @@
                     <body name="seg7_L_leg3" pos="0 0.0385 0">
                       <joint name="seg7_L_flex2" stiffness="3.45217" range="-0.8 0.8" armature="0.0001" damping="0.05" axis="1 0 0" limited="true"/>
                       <geom name="seg7_L_piece3" size="0.006 0.01925 0.00075" pos="0 0.01925 0" type="box" contype="0" conaffinity="0" rgba="0.35 0.38 0.42 1" mass="0.005544"/>
-                      <geom name="seg7_L_foot" size="0.01" pos="0 0.0385 0" contype="0" friction="0.8" solref="0.005" rgba="0.1 0.1 0.1 1" mass="0.0051941"/>
+                      <geom name="seg7_L_foot" size="0.01" pos="0 0.0385 0" contype="0" solref="0.005" rgba="0.1 0.1 0.1 1" mass="0.0051941"/>
                       <site name="seg7_L_foot_site" size="0.015" pos="0 0.0385 0"/>
                     </body>
                   </body>
@@ -441,7 +441,7 @@
                     <body name="seg7_R_leg3" pos="0 -0.0385 0">
                       <joint name="seg7_R_flex2" stiffness="3.45217" range="-0.8 0.8" armature="0.0001" damping="0.05" axis="-1 0 0" limited="true"/>
                       <geom name="seg7_R_piece3" size="0.006 0.01925 0.00075" pos="0 -0.01925 0" type="box" contype="0" conaffinity="0" rgba="0.35 0.38 0.42 1" mass="0.005544"/>
-                      <geom name="seg7_R_foot" size="0.01" pos="0 -0.0385 0" contype="0" friction="0.8" solref="0.005" rgba="0.1 0.1 0.1 1" mass="0.0051941"/>
+                      <geom name="seg7_R_foot" size="0.01" pos="0 -0.0385 0" contype="0" solref="0.005" rgba="0.1 0.1 0.1 1" mass="0.0051941"/>
                       <site name="seg7_R_foot_site" size="0.015" pos="0 -0.0385 0"/>
                     </body>
                   </body>
@@ -452,9 +452,9 @@
               <joint name="seg6_yaw" range="-0.6 0.6" armature="0.004" damping="0.893716" axis="0 0 -1" limited="true"/>
               <geom name="seg6_hip_plate" size="0.03 0.0402 0.0015" type="box" contype="0" conaffinity="0" rgba="0.9 0.75 0.3 1" mass="0.0179453"/>
               <geom name="seg6_roll_motor_L" size="0.0205 0.0201 0.03055" pos="0 0.0201 0.01805" type="box" contype="0" conaffinity="0" rgba="0.15 0.15 0.15 1" mass="0.126"/>
-              <geom name="seg6_L_belly" size="0.015" pos="0 0.0201 0.0025" contype="0" friction="0.8" solref="0.005" rgba="0.2 0.2 0.2 0" mass="0"/>
+              <geom name="seg6_L_belly" size="0.015" pos="0 0.0201 0.0025" contype="0" solref="0.005" rgba="0.2 0.2 0.2 0" mass="0"/>
               <geom name="seg6_roll_motor_R" size="0.0205 0.0201 0.03055" pos="0 -0.0201 0.01805" type="box" contype="0" conaffinity="0" rgba="0.15 0.15 0.15 1" mass="0.126"/>
-              <geom name="seg6_R_belly" size="0.015" pos="0 -0.0201 0.0025" contype="0" friction="0.8" solref="0.005" rgba="0.2 0.2 0.2 0" mass="0"/>
+              <geom name="seg6_R_belly" size="0.015" pos="0 -0.0201 0.0025" contype="0" solref="0.005" rgba="0.2 0.2 0.2 0" mass="0"/>
               <body name="seg6_L_leg1" pos="0 0.0201 0">
                 <joint name="seg6_L_roll" range="-1.5708 1.5708" armature="0.004" damping="0.893716" axis="1 0 0" limited="true"/>
                 <geom name="seg6_L_bracket" size="0.015 0.015 0.0015" type="box" contype="0" conaffinity="0" rgba="0.9 0.5 0.1 1" mass="0.003348"/>
@@ -465,7 +465,7 @@
                   <body name="seg6_L_leg3" pos="0 0.0385 0">
                     <joint name="seg6_L_flex2" stiffness="3.45217" range="-0.8 0.8" armature="0.0001" damping="0.05" axis="1 0 0" limited="true"/>
                     <geom name="seg6_L_piece3" size="0.006 0.01925 0.00075" pos="0 0.01925 0" type="box" contype="0" conaffinity="0" rgba="0.35 0.38 0.42 1" mass="0.005544"/>
-                    <geom name="seg6_L_foot" size="0.01" pos="0 0.0385 0" contype="0" friction="0.8" solref="0.005" rgba="0.1 0.1 0.1 1" mass="0.0051941"/>
+                    <geom name="seg6_L_foot" size="0.01" pos="0 0.0385 0" contype="0" solref="0.005" rgba="0.1 0.1 0.1 1" mass="0.0051941"/>
                     <site name="seg6_L_foot_site" size="0.015" pos="0 0.0385 0"/>
                   </body>
                 </body>
@@ -480,7 +480,7 @@
                   <body name="seg6_R_leg3" pos="0 -0.0385 0">
                     <joint name="seg6_R_flex2" stiffness="3.45217" range="-0.8 0.8" armature="0.0001" damping="0.05" axis="-1 0 0" limited="true"/>
                     <geom name="seg6_R_piece3" size="0.006 0.01925 0.00075" pos="0 -0.01925 0" type="box" contype="0" conaffinity="0" rgba="0.35 0.38 0.42 1" mass="0.005544"/>
-                    <geom name="seg6_R_foot" size="0.01" pos="0 -0.0385 0" contype="0" friction="0.8" solref="0.005" rgba="0.1 0.1 0.1 1" mass="0.0051941"/>
+                    <geom name="seg6_R_foot" size="0.01" pos="0 -0.0385 0" contype="0" solref="0.005" rgba="0.1 0.1 0.1 1" mass="0.0051941"/>
                     <site name="seg6_R_foot_site" size="0.015" pos="0 -0.0385 0"/>
                   </body>
                 </body>
@@ -491,9 +491,9 @@
             <joint name="seg5_yaw" range="-0.6 0.6" armature="0.004" damping="0.893716" axis="0 0 -1" limited="true"/>
             <geom name="seg5_hip_plate" size="0.03 0.0402 0.0015" type="box" contype="0" conaffinity="0" rgba="0.9 0.75 0.3 1" mass="0.0179453"/>
             <geom name="seg5_roll_motor_L" size="0.0205 0.0201 0.03055" pos="0 0.0201 0.01805" type="box" contype="0" conaffinity="0" rgba="0.15 0.15 0.15 1" mass="0.126"/>
-            <geom name="seg5_L_belly" size="0.015" pos="0 0.0201 0.0025" contype="0" friction="0.8" solref="0.005" rgba="0.2 0.2 0.2 0" mass="0"/>
+            <geom name="seg5_L_belly" size="0.015" pos="0 0.0201 0.0025" contype="0" solref="0.005" rgba="0.2 0.2 0.2 0" mass="0"/>
             <geom name="seg5_roll_motor_R" size="0.0205 0.0201 0.03055" pos="0 -0.0201 0.01805" type="box" contype="0" conaffinity="0" rgba="0.15 0.15 0.15 1" mass="0.126"/>
-            <geom name="seg5_R_belly" size="0.015" pos="0 -0.0201 0.0025" contype="0" friction="0.8" solref="0.005" rgba="0.2 0.2 0.2 0" mass="0"/>
+            <geom name="seg5_R_belly" size="0.015" pos="0 -0.0201 0.0025" contype="0" solref="0.005" rgba="0.2 0.2 0.2 0" mass="0"/>
             <body name="seg5_L_leg1" pos="0 0.0201 0">
               <joint name="seg5_L_roll" range="-1.5708 1.5708" armature="0.004" damping="0.893716" axis="1 0 0" limited="true"/>
               <geom name="seg5_L_bracket" size="0.015 0.015 0.0015" type="box" contype="0" conaffinity="0" rgba="0.9 0.5 0.1 1" mass="0.003348"/>
@@ -504,7 +504,7 @@
                 <body name="seg5_L_leg3" pos="0 0.0385 0">
                   <joint name="seg5_L_flex2" stiffness="3.45217" range="-0.8 0.8" armature="0.0001" damping="0.05" axis="1 0 0" limited="true"/>
                   <geom name="seg5_L_piece3" size="0.006 0.01925 0.00075" pos="0 0.01925 0" type="box" contype="0" conaffinity="0" rgba="0.35 0.38 0.42 1" mass="0.005544"/>
-                  <geom name="seg5_L_foot" size="0.01" pos="0 0.0385 0" contype="0" friction="0.8" solref="0.005" rgba="0.1 0.1 0.1 1" mass="0.0051941"/>
+                  <geom name="seg5_L_foot" size="0.01" pos="0 0.0385 0" contype="0" solref="0.005" rgba="0.1 0.1 0.1 1" mass="0.0051941"/>
                   <site name="seg5_L_foot_site" size="0.015" pos="0 0.0385 0"/>
                 </body>
               </body>
@@ -519,7 +519,7 @@
                 <body name="seg5_R_leg3" pos="0 -0.0385 0">
                   <joint name="seg5_R_flex2" stiffness="3.45217" range="-0.8 0.8" armature="0.0001" damping="0.05" axis="-1 0 0" limited="true"/>
                   <geom name="seg5_R_piece3" size="0.006 0.01925 0.00075" pos="0 -0.01925 0" type="box" contype="0" conaffinity="0" rgba="0.35 0.38 0.42 1" mass="0.005544"/>
-                  <geom name="seg5_R_foot" size="0.01" pos="0 -0.0385 0" contype="0" friction="0.8" solref="0.005" rgba="0.1 0.1 0.1 1" mass="0.0051941"/>
+                  <geom name="seg5_R_foot" size="0.01" pos="0 -0.0385 0" contype="0" solref="0.005" rgba="0.1 0.1 0.1 1" mass="0.0051941"/>
                   <site name="seg5_R_foot_site" size="0.015" pos="0 -0.0385 0"/>
                 </body>
               </body>
@@ -530,9 +530,9 @@
           <joint name="seg4_yaw" range="-0.6 0.6" armature="0.004" damping="0.893716" axis="0 0 -1" limited="true"/>
           <geom name="seg4_hip_plate" size="0.03 0.0402 0.0015" type="box" contype="0" conaffinity="0" rgba="0.9 0.75 0.3 1" mass="0.0179453"/>
           <geom name="seg4_roll_motor_L" size="0.0205 0.0201 0.03055" pos="0 0.0201 0.01805" type="box" contype="0" conaffinity="0" rgba="0.15 0.15 0.15 1" mass="0.126"/>
-          <geom name="seg4_L_belly" size="0.015" pos="0 0.0201 0.0025" contype="0" friction="0.8" solref="0.005" rgba="0.2 0.2 0.2 0" mass="0"/>
+          <geom name="seg4_L_belly" size="0.015" pos="0 0.0201 0.0025" contype="0" solref="0.005" rgba="0.2 0.2 0.2 0" mass="0"/>
           <geom name="seg4_roll_motor_R" size="0.0205 0.0201 0.03055" pos="0 -0.0201 0.01805" type="box" contype="0" conaffinity="0" rgba="0.15 0.15 0.15 1" mass="0.126"/>
-          <geom name="seg4_R_belly" size="0.015" pos="0 -0.0201 0.0025" contype="0" friction="0.8" solref="0.005" rgba="0.2 0.2 0.2 0" mass="0"/>
+          <geom name="seg4_R_belly" size="0.015" pos="0 -0.0201 0.0025" contype="0" solref="0.005" rgba="0.2 0.2 0.2 0" mass="0"/>
           <body name="seg4_L_leg1" pos="0 0.0201 0">
             <joint name="seg4_L_roll" range="-1.5708 1.5708" armature="0.004" damping="0.893716" axis="1 0 0" limited="true"/>
             <geom name="seg4_L_bracket" size="0.015 0.015 0.0015" type="box" contype="0" conaffinity="0" rgba="0.9 0.5 0.1 1" mass="0.003348"/>
@@ -543,7 +543,7 @@
               <body name="seg4_L_leg3" pos="0 0.0385 0">
                 <joint name="seg4_L_flex2" stiffness="3.45217" range="-0.8 0.8" armature="0.0001" damping="0.05" axis="1 0 0" limited="true"/>
                 <geom name="seg4_L_piece3" size="0.006 0.01925 0.00075" pos="0 0.01925 0" type="box" contype="0" conaffinity="0" rgba="0.35 0.38 0.42 1" mass="0.005544"/>
-                <geom name="seg4_L_foot" size="0.01" pos="0 0.0385 0" contype="0" friction="0.8" solref="0.005" rgba="0.1 0.1 0.1 1" mass="0.0051941"/>
+                <geom name="seg4_L_foot" size="0.01" pos="0 0.0385 0" contype="0" solref="0.005" rgba="0.1 0.1 0.1 1" mass="0.0051941"/>
                 <site name="seg4_L_foot_site" size="0.015" pos="0 0.0385 0"/>
               </body>
             </body>
@@ -558,7 +558,7 @@
               <body name="seg4_R_leg3" pos="0 -0.0385 0">
                 <joint name="seg4_R_flex2" stiffness="3.45217" range="-0.8 0.8" armature="0.0001" damping="0.05" axis="-1 0 0" limited="true"/>
                 <geom name="seg4_R_piece3" size="0.006 0.01925 0.00075" pos="0 -0.01925 0" type="box" contype="0" conaffinity="0" rgba="0.35 0.38 0.42 1" mass="0.005544"/>
-                <geom name="seg4_R_foot" size="0.01" pos="0 -0.0385 0" contype="0" friction="0.8" solref="0.005" rgba="0.1 0.1 0.1 1" mass="0.0051941"/>
+                <geom name="seg4_R_foot" size="0.01" pos="0 -0.0385 0" contype="0" solref="0.005" rgba="0.1 0.1 0.1 1" mass="0.0051941"/>
                 <site name="seg4_R_foot_site" size="0.015" pos="0 -0.0385 0"/>
               </body>
             </body>
@@ -569,9 +569,9 @@
         <joint name="seg3_yaw" range="-0.6 0.6" armature="0.004" damping="0.893716" axis="0 0 -1" limited="true"/>
         <geom name="seg3_hip_plate" size="0.03 0.0402 0.0015" type="box" contype="0" conaffinity="0" rgba="0.9 0.75 0.3 1" mass="0.0179453"/>
         <geom name="seg3_roll_motor_L" size="0.0205 0.0201 0.03055" pos="0 0.0201 0.01805" type="box" contype="0" conaffinity="0" rgba="0.15 0.15 0.15 1" mass="0.126"/>
-        <geom name="seg3_L_belly" size="0.015" pos="0 0.0201 0.0025" contype="0" friction="0.8" solref="0.005" rgba="0.2 0.2 0.2 0" mass="0"/>
+        <geom name="seg3_L_belly" size="0.015" pos="0 0.0201 0.0025" contype="0" solref="0.005" rgba="0.2 0.2 0.2 0" mass="0"/>
         <geom name="seg3_roll_motor_R" size="0.0205 0.0201 0.03055" pos="0 -0.0201 0.01805" type="box" contype="0" conaffinity="0" rgba="0.15 0.15 0.15 1" mass="0.126"/>
-        <geom name="seg3_R_belly" size="0.015" pos="0 -0.0201 0.0025" contype="0" friction="0.8" solref="0.005" rgba="0.2 0.2 0.2 0" mass="0"/>
+        <geom name="seg3_R_belly" size="0.015" pos="0 -0.0201 0.0025" contype="0" solref="0.005" rgba="0.2 0.2 0.2 0" mass="0"/>
         <body name="seg3_L_leg1" pos="0 0.0201 0">
           <joint name="seg3_L_roll" range="-1.5708 1.5708" armature="0.004" damping="0.893716" axis="1 0 0" limited="true"/>
           <geom name="seg3_L_bracket" size="0.015 0.015 0.0015" type="box" contype="0" conaffinity="0" rgba="0.9 0.5 0.1 1" mass="0.003348"/>
@@ -582,7 +582,7 @@
             <body name="seg3_L_leg3" pos="0 0.0385 0">
               <joint name="seg3_L_flex2" stiffness="3.45217" range="-0.8 0.8" armature="0.0001" damping="0.05" axis="1 0 0" limited="true"/>
               <geom name="seg3_L_piece3" size="0.006 0.01925 0.00075" pos="0 0.01925 0" type="box" contype="0" conaffinity="0" rgba="0.35 0.38 0.42 1" mass="0.005544"/>
-              <geom name="seg3_L_foot" size="0.01" pos="0 0.0385 0" contype="0" friction="0.8" solref="0.005" rgba="0.1 0.1 0.1 1" mass="0.0051941"/>
+              <geom name="seg3_L_foot" size="0.01" pos="0 0.0385 0" contype="0" solref="0.005" rgba="0.1 0.1 0.1 1" mass="0.0051941"/>
               <site name="seg3_L_foot_site" size="0.015" pos="0 0.0385 0"/>
             </body>
           </body>
@@ -597,7 +597,7 @@
             <body name="seg3_R_leg3" pos="0 -0.0385 0">
               <joint name="seg3_R_flex2" stiffness="3.45217" range="-0.8 0.8" armature="0.0001" damping="0.05" axis="-1 0 0" limited="true"/>
               <geom name="seg3_R_piece3" size="0.006 0.01925 0.00075" pos="0 -0.01925 0" type="box" contype="0" conaffinity="0" rgba="0.35 0.38 0.42 1" mass="0.005544"/>
-              <geom name="seg3_R_foot" size="0.01" pos="0 -0.0385 0" contype="0" friction="0.8" solref="0.005" rgba="0.1 0.1 0.1 1" mass="0.0051941"/>
+              <geom name="seg3_R_foot" size="0.01" pos="0 -0.0385 0" contype="0" solref="0.005" rgba="0.1 0.1 0.1 1" mass="0.0051941"/>
               <site name="seg3_R_foot_site" size="0.015" pos="0 -0.0385 0"/>
             </body>
           </body>

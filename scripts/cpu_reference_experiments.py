@@ -4,6 +4,7 @@
     python scripts/cpu_reference_experiments.py iterations [--segments 3] [--trials 8]
     python scripts/cpu_reference_experiments.py roughness [--segments 3] [--trials 8]
     python scripts/cpu_reference_experiments.py stairs-levers [--segments 3] [--trials 4]
+    python scripts/cpu_reference_experiments.py hill-turn [--segments 3] [--trials 4]
 
 Both start every trial from the same random initial phases as the MJX engine
 (``Simulator.initial_states``) and step CPU MuJoCo with the plain-Python controller, which is the
@@ -139,14 +140,48 @@ def stairs_levers(args):
         print(f"{name}: fell {sum(fell)}/{args.trials}, max sideways drift {drift.round(2).tolist()} m")
 
 
+def hill_turn(args):
+    """Hexapod on the hill (30 s, seed 2): does the turn away from the fall line depend on grip?
+
+    Prints per trial the heading (deg, 2 s mean) on the level run-up (at 4 s) and on the uphill
+    (when the centroid first passes x = 1.0 m, where the slope is steepest), and whether it fell.
+    """
+    import dataclasses
+
+    from segwalk_mjx.metrics.body_frame import posture
+
+    base = RobotConfig(args.segments)
+    variants = [
+        ("friction 0.8", dataclasses.replace(base, physics=PhysicsConfig(friction=0.8)), ControllerParams()),
+        ("friction 1.0 (ours)", base, ControllerParams()),
+        ("friction 1.5", dataclasses.replace(base, physics=PhysicsConfig(friction=1.5)), ControllerParams()),
+        ("T_rise = T_fall = 0.3 s", base, ControllerParams(t_rise=0.3, t_fall=0.3)),
+    ]
+    for name, robot, params in variants:
+        b = run_trials(SimConfig(robot=robot, duration=30.0), "hill", args.trials, params, seed=2)
+        t = b["time"]
+        k = max(1, int(round(2.0 / (t[1] - t[0]))))
+        rows = []
+        for i in range(args.trials):
+            axis = b["seg_pos"][i, :, 0] - b["seg_pos"][i, :, -1]
+            head = np.convolve(np.degrees(np.unwrap(np.arctan2(axis[:, 1], axis[:, 0]))), np.ones(k) / k, "same")
+            x = b["seg_pos"][i, :, :, 0].mean(-1)
+            up = int(np.argmax(x > 1.0)) if np.any(x > 1.0) else len(t) - 1
+            f = posture(b["seg_pos"][i], b["seg_zaxis"][i], b["ground_z"][i])
+            fell = bool(np.any((f["height"] < 0.05) | (np.abs(f["roll"]) > 1.0)))
+            rows.append(f"{head[np.argmin(abs(t - 4.0))]:+.0f}/{head[up]:+.0f}{' fell' if fell else ''}")
+        print(f"{name}: heading at 4 s / on the uphill, deg: {', '.join(rows)}")
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("experiment", choices=("head-delay", "iterations", "roughness", "stairs-levers"))
+    p.add_argument("experiment", choices=("head-delay", "iterations", "roughness", "stairs-levers", "hill-turn"))
     p.add_argument("--segments", type=int, default=3)
     p.add_argument("--trials", type=int, default=8)
     args = p.parse_args()
     experiments = {"head-delay": head_delay, "iterations": iterations, "roughness": roughness}
     experiments["stairs-levers"] = stairs_levers
+    experiments["hill-turn"] = hill_turn
     experiments[args.experiment](args)
 
 

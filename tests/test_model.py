@@ -47,6 +47,24 @@ def test_feet_and_body_spheres_collide_with_terrain_only():
     assert no_body.ngeom == m.ngeom - len(belly)
 
 
+@pytest.mark.parametrize("friction", [0.5, 1.5])
+def test_physics_friction_is_the_contact_friction(friction):
+    """MuJoCo (and MJX) take the larger of two geoms' coefficients, so the terrain must carry the
+    same value as the feet: before, the terrain's default 1.0 silently overrode anything lower."""
+    cfg = RobotConfig(3, physics=PhysicsConfig(friction=friction))
+    m = build_model(cfg)
+    d = mujoco.MjData(m)
+    d.qpos[2] = 0.12
+    mujoco.mj_step(m, d, 200)  # settle onto flat ground
+    assert d.ncon > 0
+    np.testing.assert_allclose(d.contact.friction[: d.ncon, 0], friction)
+    dx = mjx.forward(mjx.put_model(m), mjx.put_data(m, d))
+    contact = getattr(dx, "_impl", dx).contact  # MJX 3.3+ keeps contacts in the backend's part
+    active = np.asarray(contact.dist) < 0
+    assert active.any()
+    np.testing.assert_allclose(np.asarray(contact.friction)[active, 0], friction, rtol=1e-6)
+
+
 def test_fallen_body_rests_on_the_ground():
     """With the legs folded up the body lands on its spheres instead of sinking into the terrain."""
     m = build_model(RobotConfig(3))

@@ -34,7 +34,10 @@ class PhysicsConfig:
     solver: str = "newton"  # newton | cg
     cone: str = "pyramidal"  # pyramidal | elliptic
     jacobian: str = "auto"  # auto | dense | sparse
-    friction: float = 0.8  # foot-ground sliding friction
+    # Foot-ground sliding friction, on both sides of every terrain contact (MuJoCo takes the larger
+    # of the two geoms' coefficients). The paper gives none (line 388); 1.0 is MuJoCo's default and
+    # what every result up to commit 1fb3469 used (their 0.8 on the robot's side never took effect).
+    friction: float = 1.0
     foot_condim: int = 3  # 1 = frictionless (used by the stiffness test)
 
     def __post_init__(self):
@@ -244,6 +247,7 @@ def build_spec(cfg: RobotConfig) -> mujoco.MjSpec:
     ground.pos = [grid.center_x, 0, 0]
     ground.contype = 1
     ground.conaffinity = 0
+    ground.friction = [cfg.physics.friction, 0.005, 0.0001]  # the same as _touches_terrain: max(a, b) = a
     ground.material = "terrain_mat"
     light = spec.worldbody.add_light(name="sun", pos=[0, 0, 3], dir=[0, 0, -1])
     light.type = mujoco.mjtLightType.mjLIGHT_DIRECTIONAL
