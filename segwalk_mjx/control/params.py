@@ -12,6 +12,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from segwalk_mjx.errors import ParameterError  # re-exported: its old home
 from segwalk_mjx.model import dims
 
 
@@ -79,10 +80,6 @@ RANGE_TEXT = {
     "rough_z_scale": "[0, 0.5] m",
     "rough_corr_length": "[0.025, 2] m (one grid cell and up)",
 }
-
-
-class ParameterError(ValueError):
-    """A controller parameter outside its allowed range."""
 
 
 def _bound(spec, values):

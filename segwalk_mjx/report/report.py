@@ -196,7 +196,7 @@ def load_results(results_dir: str | Path) -> Results:
     """Read a results directory (complete or not) for reporting."""
     path = Path(results_dir)
     if not path.is_dir() or not any((path / name).exists() for name in ("manifest.json", "trials.parquet", "chunks")):
-        from segwalk_mjx.sweep.config import UserError
+        from segwalk_mjx.errors import UserError
 
         what = "is not a directory" if not path.is_dir() else "holds no manifest.json, trials.parquet or chunks/"
         raise UserError(f"report: {path} {what}: not a segwalk results directory")
@@ -215,7 +215,7 @@ def load_results(results_dir: str | Path) -> Results:
         try:
             df = pd.read_parquet(trials_path)
         except Exception as exc:  # damaged: name it (`segwalk resume` rebuilds it from the chunks)
-            from segwalk_mjx.sweep.config import UserError
+            from segwalk_mjx.errors import UserError
 
             raise UserError(f"report: {trials_path} is damaged ({type(exc).__name__})") from None
     else:

@@ -64,7 +64,8 @@ from pathlib import Path
 
 import numpy as np
 
-from segwalk_mjx.control.params import PARAM_NAMES, RANGE_TEXT, ControllerParams, ParameterError, validate
+from segwalk_mjx.control.params import PARAM_NAMES, RANGE_TEXT, ControllerParams, validate
+from segwalk_mjx.errors import ParameterError, SweepError, UserError  # re-exported: their old home
 from segwalk_mjx.metrics import gait
 from segwalk_mjx.metrics.phaser import DEFAULT_ORDER
 from segwalk_mjx.model.builder import MAX_SEGMENTS, PhysicsConfig, RobotConfig
@@ -84,20 +85,6 @@ MAX_CASES = 100_000
 # Above this many trials, uniform parameters are checked on their ranges, not on every draw
 # (a draw costs ~20 us in Python; the range check is exact for the pairwise bounds of params).
 MAX_TRIALS_DRAW_CHECK = 100_000
-
-
-class UserError(Exception):
-    """An error in what the user asked for: reported as one line per message, exit code 2."""
-
-    def __init__(self, messages):
-        if isinstance(messages, str):
-            messages = [messages]
-        self.messages = list(messages)
-        super().__init__("; ".join(self.messages))
-
-
-class SweepError(UserError):
-    """A sweep file that does not validate; ``messages`` lists every error."""
 
 
 # ---------------------------------------------------------------------------------------------

@@ -37,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-from segwalk_mjx.sweep.config import UserError
+from segwalk_mjx.errors import UserError
 
 MANIFEST = "manifest.json"
 LEDGER = "ledger.jsonl"
