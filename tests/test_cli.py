@@ -465,3 +465,61 @@ def test_run_on_complete_results_with_a_damaged_table(capsys, tmp_path, good):
     assert code == 2 and "trials.parquet is damaged (truncated (100 of" in err and "segwalk resume" in err, err
     code, out, _ = segwalk(capsys, "status", store.path)
     assert "complete but damaged" in out and "damaged: trials.parquet: truncated" in out, out
+
+
+def _resume_runtime(capsys, monkeypatch, out, *options):
+    """The Runtime `segwalk resume OUT OPTIONS` would configure (stopped right there)."""
+    from segwalk_mjx.sweep import engine
+
+    seen = []
+
+    def stop(runtime, log=None):
+        seen.append(runtime)
+        raise KeyboardInterrupt  # recorded as interrupted: the directory stays resumable
+
+    monkeypatch.setattr(engine, "configure_runtime", stop)
+    code, _, err = segwalk(capsys, "resume", out, "--no-progress", *options)
+    assert code == 130 and len(seen) == 1, err
+    return seen[0]
+
+
+def test_resume_keeps_the_recorded_runtime_unless_told_otherwise(capsys, monkeypatch, tmp_path, good):
+    from segwalk_mjx.sweep.engine import Runtime, runtime_record
+
+    asked = Runtime(device=None, cache_dir=str(tmp_path / "cache"), devices="2", deterministic_cpu=False)
+    info = {"platform": "cpu", "cache_dir": str(tmp_path / "cache"), "devices_used": 2}
+    info["runtime_settings"] = runtime_record(asked, info)
+    store = ResultsDir(tmp_path / "out")
+    store.create()
+    start_results_dir(load_sweep(good), store, sweep_text=good.read_text(), runtime_info=info)
+    recorded = Runtime(device="cpu", cache_dir=str(tmp_path / "cache"), devices="2", deterministic_cpu=False)
+
+    assert _resume_runtime(capsys, monkeypatch, store.path) == recorded
+    # Each option given on the command line replaces only its own setting.
+    assert _resume_runtime(capsys, monkeypatch, store.path, "--devices", "1") == Runtime(
+        device="cpu", cache_dir=str(tmp_path / "cache"), devices="1", deterministic_cpu=False
+    )
+    assert _resume_runtime(capsys, monkeypatch, store.path, "--deterministic-cpu-math", "--no-cache") == Runtime(
+        device="cpu", cache_dir=None, use_cache=False, devices="2", deterministic_cpu=True
+    )
+    assert _resume_runtime(capsys, monkeypatch, store.path, "--cache-dir", tmp_path / "other").cache_dir == str(
+        tmp_path / "other"
+    )
+    manifest = store.read_manifest()
+    assert [s["status"] for s in manifest["sessions"][1:]] == ["interrupted"] * 4
+
+
+def test_resume_of_an_older_manifest_reads_its_runtime_entries(capsys, monkeypatch, tmp_path, good):
+    """Manifests written before sessions recorded their settings: device, cache, CPU math, devices."""
+    from segwalk_mjx.sweep.engine import Runtime
+
+    store = ResultsDir(tmp_path / "out")
+    store.create()
+    info = {"platform": "cuda", "cache_dir": None, "devices_used": 4}
+    start_results_dir(
+        load_sweep(good), store, sweep_text=good.read_text(), runtime_info=info, deterministic_cpu=False
+    )
+    assert _resume_runtime(capsys, monkeypatch, store.path) == Runtime(
+        device="gpu", cache_dir=None, use_cache=False, devices="4", deterministic_cpu=False
+    )
+    assert _resume_runtime(capsys, monkeypatch, store.path, "--device", "cpu").device == "cpu"

@@ -99,7 +99,52 @@ class Runtime:
     cache_dir: str | None = None  # None: $SEGWALK_CACHE_DIR or DEFAULT_CACHE_DIR
     use_cache: bool = True
     deterministic_cpu: bool = True
-    devices: str | None = None  # "all" or a count: shard each chunk's trials over that many devices
+    devices: str | None = None  # "all" or a count: whole chunks run on that many devices at once, one each
+
+
+GPU_PLATFORMS = ("gpu", "cuda", "rocm")
+
+
+def runtime_record(rt: Runtime, info: dict) -> dict:
+    """The runtime settings of a session as ``resume`` restores them (``Runtime`` fields).
+
+    The device kind JAX actually used is recorded (not only the one asked for), and the cache
+    directory as resolved, so a resume in another shell or on another machine runs alike or
+    fails loudly (no GPU: a one-line error naming ``--device``).
+    """
+    used = info.get("platform")
+    device = rt.device or (None if used is None else ("gpu" if used in GPU_PLATFORMS else "cpu"))
+    return {
+        "device": device,
+        "devices": rt.devices,
+        "cache_dir": info.get("cache_dir") or rt.cache_dir,
+        "use_cache": rt.use_cache,
+        "deterministic_cpu": rt.deterministic_cpu,
+    }
+
+
+def recorded_runtime(manifest: dict) -> Runtime:
+    """The runtime of the latest session that recorded its settings (``runtime_record``).
+
+    Manifests of older versions record no settings: the device kind, cache directory, CPU math
+    and device count are then read from the manifest's ``device``, ``cache_dir``, ``runtime``
+    and the last session's ``devices_used``.
+    """
+    for session in reversed(manifest.get("sessions") or []):
+        if isinstance(session.get("runtime_settings"), dict):
+            known = {f.name for f in dataclasses.fields(Runtime)}
+            return Runtime(**{k: v for k, v in session["runtime_settings"].items() if k in known})
+    used = (manifest.get("device") or {}).get("platform")
+    sessions = manifest.get("sessions") or [{}]
+    n_dev = int(sessions[-1].get("devices_used") or 1)
+    cache_dir = manifest.get("cache_dir")
+    return Runtime(
+        device=None if used is None else ("gpu" if used in GPU_PLATFORMS else "cpu"),
+        cache_dir=cache_dir,
+        use_cache=cache_dir is not None,
+        deterministic_cpu=bool((manifest.get("runtime") or {}).get("deterministic_cpu", True)),
+        devices=str(n_dev) if n_dev > 1 else None,
+    )
 
 
 def _backends_initialized() -> bool:
@@ -829,6 +874,7 @@ def run_sweep(
     runtime = runtime or Runtime()
     info = configure_runtime(runtime, log=log)  # before creating anything: a missing GPU leaves no trace
     info["batch_block"] = batch_blocks(sweep, info.get("platform"))
+    info["runtime_settings"] = runtime_record(runtime, info)
     store.create()
     store.lock()
     try:
@@ -903,12 +949,19 @@ def resume_sweep(
     *,
     sweep_file=None,
     runtime: Runtime | None = None,
+    runtime_overrides: dict | None = None,
     argv=None,
     progress: bool = True,
     log=None,
 ) -> dict:
     """Continue the run in ``out``; refuse if its sweep (stored copy, original file or
-    ``sweep_file``) changed since the run started."""
+    ``sweep_file``) changed since the run started.
+
+    ``runtime``: run with exactly these settings. Without it the run's recorded settings are
+    kept (``recorded_runtime``: device, devices, cache, CPU math), with ``runtime_overrides``
+    (``Runtime`` field -> value, e.g. the options given to ``segwalk resume``) applied on top.
+    The sub-batch sizes are kept whenever the platform is the same.
+    """
     log = log or _stderr
     store = ResultsDir(out)
     if not store.path.is_dir():
@@ -974,6 +1027,12 @@ def resume_sweep(
         _clean_temp_files(store)
         for d in (store.chunks_dir, store.phasers_dir, store.timeseries_dir):
             d.mkdir(exist_ok=True)
+        if runtime is None:
+            known = {f.name for f in dataclasses.fields(Runtime)}
+            unknown = sorted(set(runtime_overrides or {}) - known)
+            if unknown:
+                raise ValueError(f"runtime_overrides: unknown Runtime fields {unknown}")
+            runtime = dataclasses.replace(recorded_runtime(manifest), **(runtime_overrides or {}))
         # The session is on record before JAX starts, so a stop at any moment is recorded.
         session = _new_session(argv, {})
         manifest["status"] = "running"
@@ -982,8 +1041,8 @@ def resume_sweep(
             session["damaged"] = [f"{rel}: {why}" for rel, why in damaged.items()]
         store.write_manifest(manifest)
         with _recorded(session, store, manifest):  # JAX's start, and anything before _execute
-            runtime = runtime or Runtime(deterministic_cpu=manifest.get("runtime", {}).get("deterministic_cpu", True))
             info = configure_runtime(runtime, log=log)
+            info["runtime_settings"] = runtime_record(runtime, info)
             # Keep the sub-batch sizes the run started with, unless the platform changed.
             same_platform = (manifest.get("device") or {}).get("platform") == info.get("platform")
             kept = (manifest.get("runtime") or {}).get("batch_block") if same_platform else None

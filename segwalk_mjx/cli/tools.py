@@ -1,4 +1,4 @@
-"""Subcommands ``bench``, ``render`` and ``report``, registered into ``segwalk_mjx.cli``."""
+"""Subcommands on top of the sweeps: ``bench``, ``render`` and ``report`` (heavy imports inside)."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ import dataclasses
 import json
 import pathlib
 
-from segwalk_mjx.cli import Command, register
-from segwalk_mjx.sweep.config import UserError  # the CLI prints it as one line and exits 2
+from segwalk_mjx.cli.common import Command
+from segwalk_mjx.errors import UserError  # the CLI prints it as one line and exits 2
 
 
 # ---- bench --------------------------------------------------------------------------------------
@@ -206,6 +206,8 @@ def _damaged_for_report(store, manifest: dict) -> dict[str, str]:
     return damaged
 
 
-register(Command("bench", "throughput of the engine vs bare mjx.step vs CPU MuJoCo", _args_bench, cmd_bench))
-register(Command("render", "re-simulate one trial and render it to .mp4/.gif", _args_render, cmd_render))
-register(Command("report", "figures and report.md of a results directory", _args_report, cmd_report))
+TOOL_COMMANDS = [
+    Command("bench", "throughput of the engine vs bare mjx.step vs CPU MuJoCo", _args_bench, cmd_bench),
+    Command("render", "re-simulate one trial and render it to .mp4/.gif", _args_render, cmd_render),
+    Command("report", "figures and report.md of a results directory", _args_report, cmd_report),
+]
