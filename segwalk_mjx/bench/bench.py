@@ -24,7 +24,7 @@ import numpy as np
 
 from segwalk_mjx.control.params import ControllerParams
 from segwalk_mjx.model.builder import PhysicsConfig, RobotConfig
-from segwalk_mjx.terrain.generators import TERRAIN_CODES
+from segwalk_mjx.terrain.kinds import TERRAIN_CODES
 
 
 @dataclasses.dataclass

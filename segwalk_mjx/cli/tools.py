@@ -111,7 +111,7 @@ def _trial_from_results(results_dir: str, trial_id: int):
 
 def cmd_render(args) -> int:
     from segwalk_mjx.report import render  # sets the offscreen GL backend before mujoco loads
-    from segwalk_mjx.terrain.generators import TERRAIN_NAMES
+    from segwalk_mjx.terrain.kinds import TERRAIN_NAMES
 
     if not str(args.out).lower().endswith((".mp4", ".gif")):
         raise UserError(f"--out {args.out}: must end in .mp4 or .gif")

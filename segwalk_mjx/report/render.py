@@ -34,7 +34,7 @@ def simulate_for_video(
     from segwalk_mjx.control.params import ControllerParams
     from segwalk_mjx.model.builder import PhysicsConfig, RobotConfig
     from segwalk_mjx.sim.rollout import SimConfig, Simulator, trial_keys
-    from segwalk_mjx.terrain.generators import TERRAIN_CODES
+    from segwalk_mjx.terrain.kinds import TERRAIN_CODES
 
     robot = RobotConfig(n_segments, physics=physics or PhysicsConfig())
     sim = Simulator(SimConfig(robot=robot, duration=seconds, obs_every=obs_every, record_qpos=True))

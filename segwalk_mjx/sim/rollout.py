@@ -17,7 +17,6 @@ Divergence: after every physics step a trial whose qpos/qvel is not finite or wh
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 from types import SimpleNamespace
 from typing import NamedTuple
@@ -26,14 +25,15 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from mujoco import mjx
 
 from segwalk_mjx.control import fsm
 from segwalk_mjx.control.initial import sample_initial_phases
 from segwalk_mjx.control.motor import ProfileState, profile_step
 from segwalk_mjx.control.params import ControllerParams, delay_steps
 from segwalk_mjx.model import dims
-from segwalk_mjx.model.builder import ModelIndex, RobotConfig, build_model
+from segwalk_mjx.model.builder import ModelIndex, build_model
+from segwalk_mjx.sim.config import SimConfig  # its old home: importable from here too
+from segwalk_mjx.sim.quiet_mjx import mjx
 from segwalk_mjx.terrain import generators as terrain
 
 STREAM_TERRAIN, STREAM_PHASE, STREAM_POSE = 0, 1, 2
@@ -41,6 +41,7 @@ CPU_BATCH_BLOCK = 8  # trials per vmapped sub-batch on CPU (see auto_batch_block
 # jaxlib 0.10-0.11 splits a batched CPU LAPACK call over the intra-op thread pool once batch x
 # flops reaches this, and the calling pool thread then blocks until the pieces are done.
 LAPACK_PARALLEL_WORK = 200_000
+DEFAULT_SIM_CONFIG = SimConfig()
 
 
 def auto_batch_block(platform: str, nv: int) -> int:
@@ -55,51 +56,6 @@ def auto_batch_block(platform: str, nv: int) -> int:
     if platform != "cpu":
         return 0
     return int(min(CPU_BATCH_BLOCK, max(1, (LAPACK_PARALLEL_WORK - 1) // max(1, nv**3 // 3))))
-
-
-@dataclasses.dataclass(frozen=True)
-class SimConfig:
-    """Static settings of a rollout (a change recompiles)."""
-
-    robot: RobotConfig = RobotConfig()
-    duration: float = 20.0  # s simulated
-    control_decimation: int = 1  # physics steps per control step
-    obs_every: int = 20  # physics steps per observation sample (multiple of control_decimation)
-    max_speed: float = 100.0  # m/s or rad/s; any |qvel| above this counts as diverged
-    heading_spread: float = 0.0  # rad, initial heading uniform in [-spread, spread]
-    floating_lift: float = 0.5  # m, floating robots start this far above the ground
-    drop_clearance: float = 0.003  # m, lowest foot starts this far above the terrain
-    record_qpos: bool = False  # also return qpos per sample (for rendering and replay)
-
-    def __post_init__(self):
-        if self.control_decimation < 1 or self.obs_every % self.control_decimation:
-            raise ValueError(
-                f"obs_every={self.obs_every} must be a positive multiple of "
-                f"control_decimation={self.control_decimation}"
-            )
-        if not 0 < self.duration <= 3600:
-            raise ValueError(f"duration={self.duration} s outside (0, 3600]")
-
-    @property
-    def dt(self) -> float:
-        return self.robot.physics.timestep
-
-    @property
-    def control_dt(self) -> float:
-        return self.dt * self.control_decimation
-
-    @property
-    def n_samples(self) -> int:
-        return max(1, int(round(self.duration / (self.dt * self.obs_every))))
-
-    @property
-    def n_steps(self) -> int:
-        """Physics steps per trial."""
-        return self.n_samples * self.obs_every
-
-    @property
-    def sample_dt(self) -> float:
-        return self.dt * self.obs_every
 
 
 class TrialState(NamedTuple):
@@ -129,7 +85,7 @@ class Observation(NamedTuple):
 class Simulator:
     """Compiles the rollout of one robot shape once; call ``rollout`` with any batch of trials."""
 
-    def __init__(self, cfg: SimConfig = SimConfig(), batch_block: int | None = None):
+    def __init__(self, cfg: SimConfig = DEFAULT_SIM_CONFIG, batch_block: int | None = None):
         self.cfg = cfg
         self.mj_model: mujoco.MjModel = build_model(cfg.robot)
         self.index = ModelIndex.from_model(self.mj_model, cfg.robot.n_segments)

@@ -69,8 +69,8 @@ from segwalk_mjx.errors import ParameterError, SweepError, UserError  # re-expor
 from segwalk_mjx.metrics import gait
 from segwalk_mjx.metrics.phaser import DEFAULT_ORDER
 from segwalk_mjx.model.builder import MAX_SEGMENTS, PhysicsConfig, RobotConfig
-from segwalk_mjx.sim.rollout import SimConfig
-from segwalk_mjx.terrain.generators import TERRAIN_CODES, TERRAIN_NAMES
+from segwalk_mjx.sim.config import SimConfig
+from segwalk_mjx.terrain.kinds import TERRAIN_CODES, TERRAIN_NAMES
 
 try:  # constant bounds of the parameters, for per-field messages before the per-trial check
     from segwalk_mjx.control.params import _RANGES as _PARAM_RANGES

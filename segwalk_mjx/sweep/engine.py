@@ -526,7 +526,7 @@ class _Run:
         # reach (terrains without a feature count as traversed).
         centroid_x = np.asarray(obs["seg_pos"][:, :, :, 0], np.float64).mean(axis=-1)  # (B, T) m
         table["progress_m"] = centroid_x[:, -1] - centroid_x[:, 0]
-        from segwalk_mjx.terrain.generators import feature_end
+        from segwalk_mjx.terrain.kinds import feature_end
 
         ends = np.array([feature_end(t) for t in table["terrain"]], np.float64)
         table["traversed"] = np.where(np.isnan(ends), True, centroid_x[:, -1] > ends) & ~diverged

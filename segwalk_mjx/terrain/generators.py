@@ -40,21 +40,27 @@ import numpy as np
 
 from segwalk_mjx.model.dims import SEGMENT_SPACING, STAIR_RISER, STAIR_TREAD  # tread and riser: paper, line 298
 from segwalk_mjx.terrain.grid import DEFAULT_GRID, TerrainGrid
-
-FLOATING, FLAT, ROUGH, HILL, STAIRS = 0, 1, 2, 3, 4
-TERRAIN_NAMES = ("floating", "flat", "rough", "hill", "stairs")
-TERRAIN_CODES = {name: code for code, name in enumerate(TERRAIN_NAMES)}
+from segwalk_mjx.terrain.kinds import (  # noqa: F401  (defined there, free of JAX; importable from here too)
+    FLAT,
+    FLOATING,
+    HILL,
+    HILL_LENGTH,
+    HILL_MAX_SLOPE_DEG,
+    HILL_START,
+    ROUGH,
+    STAIR_COUNT,
+    STAIR_LENGTH,
+    STAIR_START,
+    STAIRS,
+    START_SPREAD,
+    TERRAIN_CODES,
+    TERRAIN_NAMES,
+    feature_end,
+)
 
 ROUGH_Z_SCALE = 0.1  # m, peak-to-peak height of rough terrain (see module docstring)
 PAPER_LITERAL_ROUGH_Z_SCALE = 0.3  # m, the paper's z-scale read literally
 ROUGH_CORR_LENGTH = SEGMENT_SPACING  # m, GP correlation length ("frequency ~ segment length")
-HILL_MAX_SLOPE_DEG = 13.3  # degrees (paper)
-HILL_LENGTH = 2.4  # m, foot to foot: a 0.14 m hill, about 1.3 robot heights (reconstruction)
-HILL_START = 0.5  # m, earliest hill foot: just ahead of the head's feet (head starts at x = 0.3)
-STAIR_COUNT = 10  # up, then the same number down (paper)
-STAIR_START = 0.5  # m, earliest first riser
-START_SPREAD = STAIR_TREAD  # m, hill foot and first riser drawn uniformly in [start, start + one tread]
-STAIR_LENGTH = (2 * STAIR_COUNT) * STAIR_TREAD  # m, first riser to the last (the top tread is a landing)
 
 
 def _mesh(grid: TerrainGrid):
@@ -128,18 +134,6 @@ def stairs(key: jax.Array, grid: TerrainGrid = DEFAULT_GRID) -> jax.Array:
     down = jnp.clip(2 * STAIR_COUNT - k, 0, STAIR_COUNT)  # tread STAIR_COUNT is the landing
     steps = jnp.where(x < start, 0.0, jnp.minimum(up, down))
     return (steps * STAIR_RISER).astype(jnp.float32)
-
-
-def feature_end(name: str) -> float:
-    """Largest x (m) where terrain ``name``'s feature can end; past it the ground is flat again.
-
-    Hill and stairs: their latest start plus their length. Other terrains have no feature (nan).
-    """
-    if name == "hill":
-        return HILL_START + START_SPREAD + HILL_LENGTH
-    if name == "stairs":
-        return STAIR_START + START_SPREAD + STAIR_LENGTH
-    return math.nan
 
 
 def terrain_heights(
