@@ -28,3 +28,11 @@ class ParameterError(ValueError):
     A ``ValueError`` (not a ``UserError``) because library callers pass parameters directly;
     the sweep loader turns it into a ``SweepError`` naming the field and the case.
     """
+
+
+class ChunkError(RuntimeError):
+    """A chunk whose results could not be computed (e.g. a metric raised).
+
+    The run stops at once, the chunk is not marked done, and ``segwalk resume`` simulates it
+    again. The CLI prints the message as one line and exits 1.
+    """

@@ -87,7 +87,7 @@ def _run_command(argv: list[str], ctx: dict) -> int:
     ctx["target"] = getattr(args, "out", None) or getattr(args, "dir", None)
     ctx["debug"] = args.debug
     from segwalk_mjx import signals
-    from segwalk_mjx.errors import SweepError, UserError
+    from segwalk_mjx.errors import ChunkError, SweepError, UserError
 
     signals.end_deferral()  # from here on a signal raises Interrupted, to be cleaned up after
 
@@ -107,6 +107,11 @@ def _run_command(argv: list[str], ctx: dict) -> int:
         if args.debug:
             traceback.print_exc()
         return 2
+    except ChunkError as exc:  # a run that cannot go on; resume retries the chunk
+        print_error(str(exc))
+        if args.debug:
+            traceback.print_exc()
+        return 1
     except KeyboardInterrupt:
         raise
     except Exception as exc:

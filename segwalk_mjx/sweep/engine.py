@@ -60,6 +60,7 @@ from pathlib import Path
 import numpy as np
 
 from segwalk_mjx.control.params import PARAM_NAMES, ControllerParams
+from segwalk_mjx.errors import ChunkError
 from segwalk_mjx.model import dims
 from segwalk_mjx.sweep.config import (
     Chunk,
@@ -147,12 +148,21 @@ def recorded_runtime(manifest: dict) -> Runtime:
     )
 
 
-def _backends_initialized() -> bool:
+def _backends_initialized(log) -> bool:
+    """Whether JAX has started its backends (then XLA flags and the platform can no longer change).
+
+    JAX has no public predicate for this; ``xla_bridge.backends_are_initialized`` is private.
+    If it moves, say so and assume JAX has not started (true whenever the CLI calls us).
+    """
     try:
         from jax._src import xla_bridge
 
         return bool(xla_bridge.backends_are_initialized())
-    except Exception:  # pragma: no cover - private API moved
+    except (ImportError, AttributeError) as exc:
+        log(
+            f"warning: cannot tell whether JAX has already started ({type(exc).__name__}: {exc}); assuming it "
+            "has not, so XLA_FLAGS and --device are applied as if before its start"
+        )
         return False
 
 
@@ -166,7 +176,7 @@ def configure_runtime(rt: Runtime, log=None) -> dict:
     import jax
 
     info: dict = {}
-    initialized = _backends_initialized()
+    initialized = _backends_initialized(log)
     flags = os.environ.get("XLA_FLAGS", "")
     if rt.deterministic_cpu and platform.machine().lower() in ("x86_64", "amd64") and "xla_cpu_max_isa" not in flags:
         if initialized:
@@ -368,7 +378,6 @@ class _Run:
         self.warned: set[str] = set()
         self.phasers: dict[int, object] = {}  # case_id -> Phaser | None (failed)
         self.failed_cases: set[int] = set()
-        self.metric_failures = 0
         self.session = len(manifest.get("sessions", [])) - 1
         self.bar = None
         m = sweep.metrics
@@ -423,7 +432,9 @@ class _Run:
 
         try:
             with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
+                # NumPy's on the NaN frames of diverged calibration trials, and Phaser.fit's notes on
+                # channels it switched off: the fit's outcome is in the Phaser file. Others pass.
+                warnings.simplefilter("ignore", RuntimeWarning)
                 phaser = fit_phaser_from_obs(trial_obs, order=self.sweep.metrics["phaser_order"])
             arrays = phaser.to_dict()
             atomic_write_npz(self.store.phaser_path(case_id), arrays)
@@ -472,7 +483,9 @@ class _Run:
         return one
 
     # ---- rows ----------------------------------------------------------------------------------
-    def summarize(self, chunk_ids: np.ndarray, obs: dict):
+    def summarize(self, chunk_ids: np.ndarray, obs: dict, chunk_id: int | None = None):
+        """Rows of the trials ``chunk_ids`` (one chunk). A metric that raises stops the run with a
+        ``ChunkError`` naming the chunk and the case: no NaN rows, and the chunk stays pending."""
         import pandas as pd
 
         from segwalk_mjx.metrics.gait import SUMMARY_KEYS, summarize_batch
@@ -484,7 +497,6 @@ class _Run:
         metrics["fell"] = np.zeros(len(chunk_ids), bool)
         metrics["diverged"] = np.zeros(len(chunk_ids), bool)
         phase_ok = np.ones(len(chunk_ids), bool)
-        metrics_ok = np.ones(len(chunk_ids), bool)
         for case_id in np.unique(cases):
             idx = np.flatnonzero(cases == case_id)
             phaser = self.phasers[int(case_id)]
@@ -493,7 +505,7 @@ class _Run:
             sub = _slice_obs(obs, idx)
             try:
                 with warnings.catch_warnings():
-                    warnings.simplefilter("ignore", RuntimeWarning)
+                    warnings.simplefilter("ignore", RuntimeWarning)  # NaN windows of diverged trials
                     res = summarize_batch(
                         sub,
                         phaser if phaser is not None else _NaNPhaser(),
@@ -501,18 +513,16 @@ class _Run:
                         body_length=n * dims.SEGMENT_SPACING,
                         **self.summary_options,
                     )
-                for k in SUMMARY_KEYS:
-                    metrics[k][idx] = res[k]
             except Exception as exc:
-                self.metric_failures += len(idx)
-                metrics_ok[idx] = False
-                phase_ok[idx] = False
-                self.warn_once(
-                    "metrics",
-                    f"summarize_batch failed for {sweep.cases[int(case_id)].describe()} "
-                    f"({type(exc).__name__}: {str(exc).splitlines()[0][:200] if str(exc) else ''}); its metrics are "
-                    "NaN (metrics_ok = False). Reported once; see the manifest for the count.",
-                )
+                first = str(exc).splitlines()[0][:300] if str(exc) else ""
+                ids = chunk_ids[idx]
+                raise ChunkError(
+                    f"metrics of chunk {chunk_id} failed for {sweep.cases[int(case_id)].describe()} "
+                    f"(trials {int(ids.min())}..{int(ids.max())}): {type(exc).__name__}: {first}; the chunk is not "
+                    f"saved, and `segwalk resume {self.store.path}` runs it again"
+                ) from exc
+            for k in SUMMARY_KEYS:
+                metrics[k][idx] = res[k]
         table = sweep.trial_table(chunk_ids)
         table.update(sweep.trial_params(chunk_ids))
         diverged = np.asarray(obs["diverged"], bool) | metrics["diverged"].astype(bool)
@@ -531,7 +541,8 @@ class _Run:
         ends = np.array([feature_end(t) for t in table["terrain"]], np.float64)
         table["traversed"] = np.where(np.isnan(ends), True, centroid_x[:, -1] > ends) & ~diverged
         table["phase_ok"] = phase_ok & ~diverged
-        table["metrics_ok"] = metrics_ok
+        # True in every row: a failed metric stops the run (ChunkError); kept for the table format.
+        table["metrics_ok"] = np.ones(len(chunk_ids), bool)
         return pd.DataFrame(table)
 
     def write_timeseries(self, chunk_ids: np.ndarray, obs: dict):
@@ -570,7 +581,7 @@ class _Run:
         return records
 
     def finish_chunk(self, chunk: Chunk, obs: dict, t0: float):
-        frame = self.summarize(chunk.trial_ids, obs)
+        frame = self.summarize(chunk.trial_ids, obs, chunk.chunk_id)
         store = self.store
         files = {store.relative(store.chunk_path(chunk.chunk_id)): store.write_chunk(chunk.chunk_id, frame)}
         files.update(self.write_timeseries(chunk.trial_ids, obs))
@@ -783,7 +794,6 @@ def _execute(sweep: Sweep, store: ResultsDir, manifest: dict, *, nan_trial_ids, 
             "fell": int(df["fell"].sum()),
             "locked": int(np.isfinite(df["lock_time_periods"]).sum()),
             "phase_failed_cases": len(failed),
-            "metric_failed_trials": int((~df["metrics_ok"]).sum()),
             "table": table_record,  # size and sha256 of trials.parquet, checked when it is read
         }
         session.update(end_time=now_iso(), wall_s=round(time.time() - t0, 3), status="complete")
