@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import dataclasses
-import json
 import pathlib
 
 from segwalk_mjx.cli.common import Command
@@ -52,70 +50,36 @@ def _args_render(p: argparse.ArgumentParser):
         "results_dir", nargs="?", help="a sweep results directory (omit to render from --segments/--terrain)"
     )
     p.add_argument("--trial", type=int, default=0, help=f"trial_id to re-simulate, in [0, {MAX_TRIAL_ID}]")
-    p.add_argument("--out", required=True, help="video file, .mp4 or .gif")
+    p.add_argument("--out", help="video file, .mp4 or .gif")
+    p.add_argument(
+        "--trajectory-out",
+        metavar="PATH.npz",
+        help="with a results dir: also (or instead of a video) write the re-simulated time series, "
+        "the fields of the run's timeseries/ files at every sample",
+    )
     p.add_argument("--segments", type=int, default=3, help="without a results dir: robot length")
     p.add_argument("--terrain", default="flat", help="without a results dir: floating|flat|rough|hill|stairs")
     p.add_argument("--seed", type=int, default=0, help="without a results dir: root seed")
-    p.add_argument("--seconds", type=float, default=6.0, help="simulated seconds to render")
+    p.add_argument("--seconds", type=float, default=6.0, help="simulated seconds to render (at most the trial's)")
     p.add_argument("--width", type=int, default=480)
     p.add_argument("--height", type=int, default=360)
-    p.add_argument("--frame-every", type=int, default=1, help="keep every k-th 25 Hz frame")
+    p.add_argument("--frame-every", type=int, default=1, help="keep every k-th observation sample as a frame")
 
 
-def _trial_from_results(results_dir: str, trial_id: int):
-    """(n_segments, terrain, seed, params, physics) of one trial of a results directory."""
-    import pandas as pd
-
-    from segwalk_mjx.control.params import PARAM_NAMES, ControllerParams
-    from segwalk_mjx.model.builder import PhysicsConfig
-
-    root = pathlib.Path(results_dir)
-    if not root.is_dir():
-        raise UserError(f"{results_dir}: not a directory; give a results directory of `segwalk run`")
-    table = root / "trials.parquet"
-    if not table.exists():
-        chunks = sorted((root / "chunks").glob("*.parquet"))
-        if not chunks and not (root / "manifest.json").is_file():
-            raise UserError(f"{results_dir}: no manifest.json and no trials.parquet: not a segwalk results directory")
-        if not chunks:
-            raise UserError(
-                f"{results_dir}: no finished chunk yet; continue the sweep with `segwalk resume {results_dir}`"
-            )
-        paths = chunks
-    else:
-        paths = [table]
-    frames = []
-    for path in paths:
-        try:
-            frames.append(pd.read_parquet(path))
-        except Exception as exc:
-            raise UserError(
-                f"{path} is damaged ({type(exc).__name__}); `segwalk resume {results_dir}` re-runs or rebuilds it"
-            ) from None
-    df = pd.concat(frames)
-    rows = df[df["trial_id"] == trial_id]
-    if rows.empty:
-        raise UserError(
-            f"--trial {trial_id} not in {results_dir} (trial_id ranges {df.trial_id.min()}..{df.trial_id.max()})"
-        )
-    row = rows.iloc[0]
-    params = ControllerParams(*[float(row[k]) if k in row else getattr(ControllerParams(), k) for k in PARAM_NAMES])
-    physics = PhysicsConfig()
-    manifest = root / "manifest.json"
-    if manifest.exists():
-        sweep = json.loads(manifest.read_text()).get("sweep", {})
-        known = {f.name for f in dataclasses.fields(PhysicsConfig)}
-        physics = PhysicsConfig(**{k: v for k, v in sweep.get("physics", {}).items() if k in known})
-    return int(row["n_segments"]), str(row["terrain"]), int(row["seed"]), params, physics
-
-
-def cmd_render(args) -> int:
-    from segwalk_mjx.report import render  # sets the offscreen GL backend before mujoco loads
-    from segwalk_mjx.terrain.kinds import TERRAIN_NAMES
-
-    if not str(args.out).lower().endswith((".mp4", ".gif")):
-        raise UserError(f"--out {args.out}: must end in .mp4 or .gif")
-    _check_output_file("--out", args.out)
+def _check_render_args(args) -> None:
+    """UserError for any bad option, before anything is simulated."""
+    if args.out is None and args.trajectory_out is None:
+        raise UserError("give --out FILE.mp4|.gif (a video) or, with a results dir, --trajectory-out FILE.npz")
+    if args.out is not None:
+        if not str(args.out).lower().endswith((".mp4", ".gif")):
+            raise UserError(f"--out {args.out}: must end in .mp4 or .gif")
+        _check_output_file("--out", args.out)
+    if args.trajectory_out is not None:
+        if not args.results_dir:
+            raise UserError("--trajectory-out needs a results directory (the trial to re-simulate)")
+        if not str(args.trajectory_out).lower().endswith(".npz"):
+            raise UserError(f"--trajectory-out {args.trajectory_out}: must end in .npz")
+        _check_output_file("--trajectory-out", args.trajectory_out)
     if not 0 <= args.trial <= MAX_TRIAL_ID:
         raise UserError(f"--trial {args.trial} outside allowed range: integers in [0, {MAX_TRIAL_ID}]")
     for name, lo in (("width", 16), ("height", 16), ("frame_every", 1)):
@@ -123,8 +87,27 @@ def cmd_render(args) -> int:
             raise UserError(f"--{name.replace('_', '-')}={getattr(args, name)} outside allowed range: integers >= {lo}")
     if not 0 < args.seconds <= 120:
         raise UserError(f"--seconds {args.seconds} outside (0, 120]")
+
+
+def cmd_render(args) -> int:
+    from segwalk_mjx.report import render  # sets the offscreen GL backend before mujoco loads
+    from segwalk_mjx.terrain.kinds import TERRAIN_NAMES
+
+    _check_render_args(args)
     if args.results_dir:
-        n, terrain_name, seed, params, physics = _trial_from_results(args.results_dir, args.trial)
+        from segwalk_mjx.sweep.engine import configure_runtime, recorded_runtime
+        from segwalk_mjx.sweep.replay import resimulate, stored_trial
+        from segwalk_mjx.sweep.store import atomic_write_npz
+
+        trial = stored_trial(args.results_dir, args.trial)
+        configure_runtime(recorded_runtime(trial.manifest))  # the run's device and XLA flags
+        sim, obs, heights = resimulate(trial, args.seconds)
+        n, terrain_name, seed = trial.case.n_segments, trial.case.terrain, trial.sweep.seed
+        if args.trajectory_out is not None:
+            atomic_write_npz(pathlib.Path(args.trajectory_out), {**obs, "trial_id": trial.trial_id, "heights": heights})
+            print(f"wrote {args.trajectory_out}: trial {trial.trial_id}, {len(obs['time'])} samples")
+        if args.out is None:
+            return 0
     else:
         if args.terrain not in TERRAIN_NAMES:
             raise UserError(f"--terrain {args.terrain!r} not in {TERRAIN_NAMES}")
@@ -132,20 +115,10 @@ def cmd_render(args) -> int:
             raise UserError(f"--segments {args.segments} outside [2, 32]")
         if not 0 <= args.seed <= MAX_TRIAL_ID:
             raise UserError(f"--seed {args.seed} outside allowed range: integers in [0, {MAX_TRIAL_ID}]")
-        n, terrain_name, seed, params, physics = args.segments, args.terrain, args.seed, None, None
-    path = render.render_trial(
-        n,
-        terrain_name,
-        seed,
-        args.trial,
-        args.seconds,
-        args.out,
-        params=params,
-        physics=physics,
-        width=args.width,
-        height=args.height,
-        frame_every=args.frame_every,
-    )
+        n, terrain_name, seed = args.segments, args.terrain, args.seed
+        sim, obs, heights = render.simulate_for_video(n, terrain_name, seed, args.trial, args.seconds)
+    frames = render.render_frames(sim, obs["qpos"][:: args.frame_every], heights, args.width, args.height)
+    path = render.write_video(frames, args.out, 1.0 / (sim.cfg.sample_dt * args.frame_every))
     size_kb = path.stat().st_size / 1e3
     print(f"wrote {path} ({size_kb:.0f} kB): {n} segments, {terrain_name}, seed {seed}, trial {args.trial}")
     return 0

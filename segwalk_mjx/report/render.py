@@ -1,8 +1,11 @@
-"""Re-simulate one trial from its seed and render it offscreen to GIF or MP4.
+"""Render a simulated trial offscreen to GIF or MP4.
 
-The trial is re-run through the same compiled rollout as a sweep (batch of one, qpos recorded),
-so the video shows exactly the trial in the results table. Frames come from MuJoCo's renderer
-with the model's ``follow`` camera (tracks the middle segment) over the trial's own terrain.
+A trial of a results directory is re-simulated by ``segwalk_mjx.sweep.replay`` with the sweep's
+settings, the recorded runtime and the same sub-batch program (qpos recorded), so the video
+shows the trial of the results table (``tests/test_render.py`` compares the trajectory with the
+saved time series). ``simulate_for_video`` runs a trial from a robot length, terrain and seed
+alone. Frames come from MuJoCo's renderer with the model's ``follow`` camera (tracks the
+middle segment) over the trial's own terrain, one frame per observation sample.
 
 Offscreen OpenGL: MUJOCO_GL=egl where there is a GPU; on CPU-only machines MUJOCO_GL=osmesa with
 Debian/Ubuntu's ``libosmesa6`` (``apt-get install libosmesa6``). Set before importing mujoco;
@@ -81,23 +84,3 @@ def write_video(frames, path, fps: float):
     else:
         raise ValueError(f"--out {path}: video must end in .gif or .mp4")
     return path
-
-
-def render_trial(
-    n_segments,
-    terrain_name,
-    seed,
-    trial_id,
-    seconds,
-    out,
-    params=None,
-    physics=None,
-    width=480,
-    height=360,
-    fps=25.0,
-    frame_every=1,
-):
-    """Simulate and render one trial; returns the written path."""
-    sim, obs, heights = simulate_for_video(n_segments, terrain_name, seed, trial_id, seconds, params, physics)
-    frames = render_frames(sim, obs["qpos"][::frame_every], heights, width, height)
-    return write_video(frames, out, fps / frame_every)
