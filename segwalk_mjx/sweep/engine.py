@@ -389,7 +389,7 @@ class _Run:
             phase_backend=m["phase_backend"],
         )
         self.nominal_height = dims.unloaded_height(NOMINAL_ROLL)
-        self.devices = None  # shard chunks over these (None: one device)
+        self.devices = None  # whole chunks go to these devices in turn (None: the default device)
         # Trials per sub-batch by segment count, as recorded for this session (see batch_blocks).
         self.batch_block = (manifest["sessions"][-1].get("batch_block") if manifest.get("sessions") else None) or {}
         n_dev = int(manifest["sessions"][-1].get("devices_used") or 1) if manifest.get("sessions") else 1
