@@ -7,7 +7,7 @@ import pytest
 from segwalk_mjx.control.params import ControllerParams, as_arrays, delay_steps
 from segwalk_mjx.control.reference import ReferenceController
 from segwalk_mjx.model.builder import PhysicsConfig, RobotConfig
-from segwalk_mjx.sim.rollout import SimConfig, Simulator
+from segwalk_mjx.sim.rollout import SimConfig, delays_in_steps
 
 GRID = np.arange(400) * 0.0005  # s, the 0.5 ms grid in [0, 0.2): a quarter of it are ties at dt = 2 ms
 
@@ -15,9 +15,11 @@ GRID = np.arange(400) * 0.0005  # s, the 0.5 ms grid in [0, 0.2): a quarter of i
 @pytest.mark.parametrize("timestep, decimation", [(0.002, 1), (0.001, 4)])
 def test_engine_and_reference_count_the_same_steps_on_a_delay_grid(timestep, decimation):
     cfg = SimConfig(robot=RobotConfig(2, physics=PhysicsConfig(timestep=timestep)), control_decimation=decimation)
-    sim = Simulator(cfg)  # no compile: only _delays is traced here
     params = ControllerParams(t_rise=GRID, t_fall=GRID[::-1], head_sync_delay=GRID + 0.2)
-    rise, fall, head = (np.asarray(x) for x in jax.jit(jax.vmap(sim._delays))(as_arrays(params, len(GRID))))
+    rise, fall, head = (
+        np.asarray(x)
+        for x in jax.jit(jax.vmap(lambda p: delays_in_steps(p, cfg.control_dt)))(as_arrays(params, len(GRID)))
+    )
     # the reference sees python floats (a scalar setting) or float32 values (a sweep row)
     for cast in (float, lambda v: float(np.float32(v))):
         ref = [

@@ -5,7 +5,14 @@ import pytest
 
 from segwalk_mjx.control.params import ControllerParams
 from segwalk_mjx.model.builder import RobotConfig, build_model
-from segwalk_mjx.sim.rollout import CPU_BATCH_BLOCK, LAPACK_PARALLEL_WORK, Simulator, auto_batch_block, trial_keys
+from segwalk_mjx.sim.rollout import (
+    CPU_BATCH_BLOCK,
+    LAPACK_PARALLEL_WORK,
+    Simulator,
+    auto_batch_block,
+    simulate,
+    trial_keys,
+)
 
 
 @pytest.mark.parametrize("segments", [2, 3, 4, 5, 8, 16, 32])
@@ -45,6 +52,8 @@ def _linalg_batches(jaxpr, found):
 def test_a_large_chunk_reaches_lapack_only_in_sub_batches(sim3, monkeypatch):
     """Before sub-batches a 100-trial chunk factorised 100 29x29 matrices per call, over the
     threshold where jaxlib splits the call and waits on the thread pool (the CPU hang)."""
+    import functools
+
     import jax
 
     dispatched = []
@@ -52,7 +61,7 @@ def test_a_large_chunk_reaches_lapack_only_in_sub_batches(sim3, monkeypatch):
     sim3.launch(trial_keys(0, np.arange(100)), ControllerParams(), np.zeros(100, np.int32))
     monkeypatch.undo()
     assert len(dispatched) == 13 and {len(a[2]) for a in dispatched} == {8}  # 100 trials -> 13 x 8
-    found = _linalg_batches(jax.make_jaxpr(sim3._rollout_impl)(*dispatched[0]).jaxpr, [])
+    found = _linalg_batches(jax.make_jaxpr(functools.partial(simulate, sim3.cfg, sim3.mx))(*dispatched[0]).jaxpr, [])
     assert found, "no Cholesky in the rollout: update this test"
     for batch, n in found:
         assert batch == 8 and batch * (n**3 // 3) < LAPACK_PARALLEL_WORK, (batch, n)

@@ -77,6 +77,7 @@ def bench_engine(robot: RobotConfig, terrain: str, batch: int, s: BenchSettings)
     return dict(
         row="a_engine",
         batch=batch,
+        n_steps=sim.cfg.n_steps,  # physics steps per trial
         steps_per_s=steps / med,
         wall_s=med,
         compile_s=max(0.0, first - med),
@@ -88,9 +89,9 @@ def bench_engine(robot: RobotConfig, terrain: str, batch: int, s: BenchSettings)
 def bench_bare_mjx(robot: RobotConfig, terrain: str, batch: int, s: BenchSettings) -> dict:
     import jax
     import jax.numpy as jnp
-    from mujoco import mjx
 
-    from segwalk_mjx.sim.rollout import SimConfig, Simulator, trial_keys
+    from segwalk_mjx.sim.quiet_mjx import mjx
+    from segwalk_mjx.sim.rollout import SimConfig, Simulator, batch_model, batched_axes, trial_keys
 
     sim = Simulator(SimConfig(robot=robot, duration=s.seconds, obs_every=s.obs_every))
     keys = trial_keys(0, np.arange(batch))
@@ -98,8 +99,8 @@ def bench_bare_mjx(robot: RobotConfig, terrain: str, batch: int, s: BenchSetting
     params = ControllerParams(*[jnp.full(batch, v, jnp.float32) for v in ControllerParams()])
     st0 = sim.initial_states(keys, params, codes)
     heights = sim.terrain(keys, codes)
-    mb = sim._batched_model(heights, codes)
-    axes = sim._batched_axes
+    mb = batch_model(sim.mx, sim.cfg.robot.grid, heights, codes)
+    axes = batched_axes(sim.mx)
     n_steps = sim.cfg.n_steps
     phase = jnp.linspace(0, 2 * np.pi, sim.mj_model.nu)
     qpos_ctrl0 = st0.profile.position.reshape(batch, -1)
@@ -123,6 +124,7 @@ def bench_bare_mjx(robot: RobotConfig, terrain: str, batch: int, s: BenchSetting
     return dict(
         row="b_bare_mjx_step",
         batch=batch,
+        n_steps=n_steps,
         steps_per_s=batch * n_steps / med,
         wall_s=med,
         compile_s=max(0.0, first - med),
@@ -165,6 +167,7 @@ def bench_cpu_rollout(robot: RobotConfig, terrain: str, s: BenchSettings) -> dic
     return dict(
         row="c_cpu_mujoco_rollout",
         batch=batch,
+        n_steps=n_steps,
         threads=nthread,
         steps_per_s=batch * n_steps / med,
         wall_s=med,
@@ -220,6 +223,8 @@ def bench_cpu_reference(robot: RobotConfig, terrain: str, s: BenchSettings) -> d
         row="d_cpu_reference_fsm",
         batch=len(jobs),
         processes=nproc,
+        steps=steps,  # physics steps of all trials
+        stepping_s=stepping,  # summed stepping time of all processes
         steps_per_s=nproc * steps / stepping,
         steps_per_s_wall=steps / wall,
         wall_s=wall,
@@ -268,6 +273,8 @@ def run_bench(s: BenchSettings, out_path: str | None = None, log=print) -> dict:
     import jax
     import mujoco
 
+    from segwalk_mjx.sweep.engine import git_info
+
     rows = []
 
     def save(partial=True):
@@ -306,6 +313,7 @@ def run_bench(s: BenchSettings, out_path: str | None = None, log=print) -> dict:
         host_cpus=os.cpu_count(),
         host=platform.node(),
         versions=dict(jax=jax.__version__, mujoco=mujoco.__version__),
+        git=git_info(),  # commit (and whether the tree was dirty) the numbers belong to
         settings=dataclasses.asdict(s),
         rows=rows,
     )

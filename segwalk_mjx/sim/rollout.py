@@ -1,5 +1,11 @@
 """The batched simulation core: controller + motor profile + MJX physics, one compiled rollout.
 
+The core is a pure function, the way ``mjx.step(m, d)`` is: :func:`rollout` of (static
+``SimConfig``, per-trial batched model, parameters, trial keys, terrain codes, heights); the
+helpers :func:`terrain_batch` and :func:`batch_model` make its inputs and :func:`simulate`
+chains the three. :class:`Simulator` is a thin wrapper that compiles ``simulate`` once per
+robot shape, runs CPU sub-batches and returns numpy arrays.
+
 Layout: ``jit(scan over samples(scan over steps(vmap over trials(step))))``. The trial axis is
 inside the time loop because on CPU the other nesting is pathologically slow (NOTES 3); on GPU
 both run alike. Per trial the model differs only in batched array fields (terrain heights,
@@ -31,7 +37,7 @@ from segwalk_mjx.control.initial import sample_initial_phases
 from segwalk_mjx.control.motor import ProfileState, profile_step
 from segwalk_mjx.control.params import ControllerParams, delay_steps
 from segwalk_mjx.model import dims
-from segwalk_mjx.model.builder import ModelIndex, build_model
+from segwalk_mjx.model.builder import ModelIndex, RobotConfig, build_model
 from segwalk_mjx.sim.config import SimConfig  # its old home: importable from here too
 from segwalk_mjx.sim.quiet_mjx import mjx
 from segwalk_mjx.terrain import generators as terrain
@@ -82,8 +88,200 @@ class Observation(NamedTuple):
     qpos: jax.Array | None = None  # (nq,) only with SimConfig.record_qpos
 
 
+@functools.cache
+def _robot_statics(robot: RobotConfig) -> tuple[ModelIndex, mjx.Data]:
+    """Addresses into the model of ``robot`` and its initial (qpos0, zero velocity) MJX data:
+    derived from the static config alone, once per robot."""
+    mj_model = build_model(robot)
+    with jax.ensure_compile_time_eval():  # concrete arrays even when first called inside a trace
+        data0 = mjx.make_data(mjx.put_model(mj_model))
+    return ModelIndex.from_model(mj_model, robot.n_segments), data0
+
+
+def batched_axes(model: mjx.Model):
+    """vmap axes of a per-trial batch of ``model``: 0 for the fields trials differ in (terrain
+    heights ``hfield_data``, ``opt.gravity``), None for every shared field."""
+    return jax.tree_util.tree_map(lambda _: None, model).tree_replace({"hfield_data": 0, "opt.gravity": 0})
+
+
+def terrain_batch(grid, trial_keys, terrain_codes, rough_z_scale, rough_corr_length) -> jax.Array:
+    """Per-trial terrain heights (m), shape (B, nrow, ncol), drawn from each trial's key.
+
+    ``trial_keys``: (B,) typed keys; ``terrain_codes``: (B,) int (``terrain.TERRAIN_CODES``);
+    ``rough_z_scale``, ``rough_corr_length``: scalar or (B,) m.
+    """
+    keys = jax.vmap(lambda k: jax.random.fold_in(k, STREAM_TERRAIN))(trial_keys)
+    codes = jnp.asarray(terrain_codes)
+    scale = jnp.broadcast_to(jnp.asarray(rough_z_scale, jnp.float32), codes.shape)
+    corr = jnp.broadcast_to(jnp.asarray(rough_corr_length, jnp.float32), codes.shape)
+    return jax.vmap(lambda k, c, z, ell: terrain.terrain_heights(k, c, grid, z, ell))(keys, codes, scale, corr)
+
+
+def batch_model(model: mjx.Model, grid, heights, terrain_codes) -> mjx.Model:
+    """``model`` with a leading trial axis on its terrain and gravity (``batched_axes``).
+
+    ``heights``: (B, nrow, ncol) m on ``grid``; ``terrain_codes``: (B,) int, floating trials get
+    zero gravity.
+    """
+    hfield = jax.vmap(lambda h: terrain.to_hfield_data(h, grid))(heights)
+    gz = jnp.where(terrain_codes == terrain.FLOATING, 0.0, -dims.GRAVITY)
+    gravity = jnp.stack([jnp.zeros_like(gz), jnp.zeros_like(gz), gz], axis=-1)
+    return jax.vmap(
+        lambda h, g: model.tree_replace({"hfield_data": h, "opt.gravity": g}),
+        out_axes=batched_axes(model),
+    )(hfield, gravity)
+
+
+def delays_in_steps(params: ControllerParams, control_dt: float) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """(rise, fall, head) delays of one trial in control steps, int32 (``delay_steps``)."""
+    return tuple(delay_steps(t, control_dt, jnp) for t in (params.t_rise, params.t_fall, params.head_sync_delay))
+
+
+def initial_states(
+    cfg: SimConfig, batched_model: mjx.Model, params: ControllerParams, trial_keys, terrain_codes, heights
+):
+    """Initial ``TrialState`` batch: random phases and heading from each key, dropped onto its terrain.
+
+    Arguments as :func:`rollout` (fields of ``params`` shape (B,)).
+    """
+    one = functools.partial(_initial_state, cfg)
+    return jax.vmap(one, in_axes=(batched_axes(batched_model), 0, 0, 0, 0))(
+        batched_model, trial_keys, params, heights, terrain_codes
+    )
+
+
+def rollout(
+    cfg: SimConfig, batched_model: mjx.Model, params: ControllerParams, trial_keys, terrain_codes, heights, nan_mask
+) -> tuple[Observation, TrialState]:
+    """Simulate a batch of B trials for ``cfg.duration``; a pure function (jit it with ``cfg`` static).
+
+    Args:
+        cfg: static settings (a change recompiles).
+        batched_model: the robot's ``mjx.Model`` with a trial axis on terrain and gravity
+            (``batch_model``).
+        params: ControllerParams with fields of shape (B,).
+        trial_keys: (B,) typed JAX keys (``trial_keys``); streams 1 and 2 draw phases and heading.
+        terrain_codes: (B,) int32 terrain codes.
+        heights: (B, nrow, ncol) m, the terrain in ``batched_model`` (``terrain_batch``).
+        nan_mask: (B,) bool; those trials start with NaN velocities (tests divergence handling).
+    Returns:
+        (observations with leading axes (B, T), final TrialState with leading axis B).
+    """
+    axes = batched_axes(batched_model)
+    st = initial_states(cfg, batched_model, params, trial_keys, terrain_codes, heights)
+    nan_vel = jnp.where(nan_mask[:, None], jnp.nan, st.data.qvel)
+    st = st._replace(data=st.data.replace(qvel=nan_vel))
+    delays = jax.vmap(lambda p: delays_in_steps(p, cfg.control_dt))(params)
+    step_b = jax.vmap(functools.partial(_control_and_step, cfg), in_axes=(axes, 0, 0, 0, None))
+    observe_b = jax.vmap(functools.partial(_observe, cfg))
+    n_ctrl = cfg.obs_every // cfg.control_decimation
+
+    def sample(st, sample_index):
+        def one(st, j):
+            step_index = (sample_index * n_ctrl + j) * cfg.control_decimation
+            return step_b(batched_model, st, params, delays, step_index), None
+
+        st, _ = jax.lax.scan(one, st, jnp.arange(n_ctrl))
+        return st, observe_b(st, heights)
+
+    st, obs = jax.lax.scan(sample, st, jnp.arange(cfg.n_samples))
+    obs = jax.tree_util.tree_map(lambda x: jnp.swapaxes(x, 0, 1), obs)
+    return obs, st
+
+
+def simulate(cfg: SimConfig, model: mjx.Model, trial_keys, params: ControllerParams, terrain_codes, nan_mask):
+    """Terrain, batched model and rollout of a batch of trials: :func:`rollout` from keys and codes.
+
+    ``model``: ``mjx.put_model(build_model(cfg.robot))``; other arguments as :func:`rollout`.
+    """
+    heights = terrain_batch(cfg.robot.grid, trial_keys, terrain_codes, params.rough_z_scale, params.rough_corr_length)
+    return rollout(
+        cfg,
+        batch_model(model, cfg.robot.grid, heights, terrain_codes),
+        params,
+        trial_keys,
+        terrain_codes,
+        heights,
+        nan_mask,
+    )
+
+
+def _initial_state(cfg: SimConfig, m, key, params, heights, code) -> TrialState:
+    idx, data0 = _robot_statics(cfg.robot)
+    n = cfg.robot.n_segments
+    rise, fall, _ = delays_in_steps(params, cfg.control_dt)
+    ctrl, yaw, roll = sample_initial_phases(jax.random.fold_in(key, STREAM_PHASE), n, params, jnp.maximum(rise, fall))
+    heading = cfg.heading_spread * jax.random.uniform(jax.random.fold_in(key, STREAM_POSE), (), minval=-1.0, maxval=1.0)
+    qpos = jnp.asarray(m.qpos0, jnp.float32)
+    qpos = qpos.at[3:7].set(jnp.array([jnp.cos(heading / 2), 0.0, 0.0, jnp.sin(heading / 2)]))
+    qpos = qpos.at[idx.yaw_qpos].set(yaw).at[idx.roll_qpos].set(roll)
+    data = data0.replace(qpos=qpos)
+    data = mjx.kinematics(m, data)
+    # Drop the robot so that its lowest foot clears the terrain under it.
+    feet = data.geom_xpos[idx.foot_geom].reshape(-1, 3)
+    r = dims.FOOT_RADIUS
+    offsets = jnp.array([[0, 0], [r, r], [r, -r], [-r, r], [-r, -r]], jnp.float32)
+    ground = jax.vmap(
+        lambda f: jnp.max(terrain.height_at(heights, f[0] + offsets[:, 0], f[1] + offsets[:, 1], cfg.robot.grid))
+    )(feet)
+    lift = jnp.max(ground + r - feet[:, 2]) + cfg.drop_clearance
+    lift = lift + jnp.where(code == terrain.FLOATING, cfg.floating_lift, 0.0)
+    data = data0.replace(qpos=qpos.at[2].add(lift))
+    setpoints = jnp.concatenate([yaw[:, None], roll], axis=1)
+    profile = ProfileState(setpoints, jnp.zeros_like(setpoints))
+    return TrialState(data, ctrl, profile, jnp.array(False), jnp.array(-1, jnp.int32))
+
+
+def _control_and_step(cfg: SimConfig, m, st: TrialState, params, delays, step_index) -> TrialState:
+    idx, _ = _robot_statics(cfg.robot)
+    d = st.data
+    sensors = fsm.Sensors(
+        yaw=d.qpos[idx.yaw_qpos],
+        roll=d.qpos[idx.roll_qpos],
+        contact=d.sensordata[idx.touch_adr] > params.contact_threshold,
+    )
+    ctrl, targets = fsm.fsm_step(st.ctrl, sensors, params, delays)
+    goal = jnp.concatenate([targets.yaw[:, None], targets.roll], axis=1)
+    profile = profile_step(st.profile, goal, params.motor_max_speed, params.motor_max_accel, cfg.control_dt)
+    d = d.replace(ctrl=profile.position.reshape(-1))
+    for _ in range(cfg.control_decimation):
+        d = mjx.step(m, d)
+    bad = ~(jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel)) & jnp.all(jnp.abs(d.qvel) < cfg.max_speed))
+    new = TrialState(d, ctrl, profile, st.diverged, st.diverged_step)
+    frozen = st.diverged | bad
+    kept = jax.tree_util.tree_map(lambda old, nw: jnp.where(frozen, old, nw), st, new)
+    newly = bad & ~st.diverged
+    return kept._replace(
+        diverged=frozen, diverged_step=jnp.where(newly, step_index, st.diverged_step).astype(jnp.int32)
+    )
+
+
+def _observe(cfg: SimConfig, st: TrialState, heights) -> Observation:
+    idx, _ = _robot_statics(cfg.robot)
+    d = st.data
+    seg_pos = d.xpos[idx.seg_body]
+    centroid = seg_pos.mean(axis=0)
+    return Observation(
+        seg_pos=seg_pos,
+        seg_zaxis=d.xmat[idx.seg_body][:, :, 2],
+        foot_pos=d.geom_xpos[idx.foot_geom],
+        yaw=d.qpos[idx.yaw_qpos],
+        roll=d.qpos[idx.roll_qpos],
+        contact=d.sensordata[idx.touch_adr] > 0.0,
+        yaw_code=st.ctrl.yaw_code.astype(jnp.int8),
+        leg_code=st.ctrl.leg_code.astype(jnp.int8),
+        ground_z=terrain.height_at(heights, centroid[0], centroid[1], cfg.robot.grid),
+        diverged=st.diverged,
+        qpos=d.qpos if cfg.record_qpos else None,
+    )
+
+
 class Simulator:
-    """Compiles the rollout of one robot shape once; call ``rollout`` with any batch of trials."""
+    """Compiles :func:`simulate` for one robot shape once; call ``rollout`` with any batch of trials.
+
+    Attributes: ``cfg`` (SimConfig), ``mj_model`` (MjModel), ``mx`` (its mjx.Model), ``index``
+    (ModelIndex), ``batch_block`` (trials per CPU sub-batch, 0: the whole batch at once).
+    """
 
     def __init__(self, cfg: SimConfig = DEFAULT_SIM_CONFIG, batch_block: int | None = None):
         self.cfg = cfg
@@ -93,13 +291,11 @@ class Simulator:
             batch_block = auto_batch_block(jax.default_backend(), self.mj_model.nv)
         if batch_block < 0:
             raise ValueError(f"batch_block={batch_block} must be >= 0 (0: the whole batch at once)")
-        self.batch_block = int(batch_block)  # trials per vmapped sub-batch, 0: the whole batch
+        self.batch_block = int(batch_block)
         self.mx = mjx.put_model(self.mj_model)
-        self._data0 = mjx.make_data(self.mx)
-        self._batched_axes = jax.tree_util.tree_map(lambda _: None, self.mx).tree_replace(
-            {"hfield_data": 0, "opt.gravity": 0}
-        )
-        self._rollout = jax.jit(self._rollout_impl)
+        # The model is closed over, not passed: its arrays are constants of the compiled program.
+        self._rollout = jax.jit(functools.partial(simulate, cfg, self.mx))
+        self._initial = jax.jit(functools.partial(_initial_states_from_keys, cfg, self.mx))
 
     # ---- public ---------------------------------------------------------------------------
     def rollout(self, trial_keys, params: ControllerParams, terrain_codes, nan_mask=None, devices=None) -> dict:
@@ -107,19 +303,20 @@ class Simulator:
 
         Args:
             trial_keys: (B,) typed JAX keys, one per trial (``fold_in(root, trial_id)``).
-            params: ControllerParams with fields of shape (B,).
+            params: ControllerParams with fields of shape (B,) (or scalars, broadcast).
             terrain_codes: (B,) int32 terrain codes (``terrain.TERRAIN_CODES``).
             nan_mask: optional (B,) bool; those trials start with NaN velocities (for testing
                 divergence handling).
-            devices: optional list of JAX devices. One device: the batch runs there. Several:
-                the trial axis is sharded across them (B must be a multiple of their number);
-                every trial computes what it computes alone, up to float32 round-off (the
-                per-device batch compiles differently). For bit-identical results across device
-                counts give each device whole chunks instead (``launch(..., device=d)``).
-                With ``batch_block`` > 0 and at most one device, the batch runs in sub-batches.
+            devices: optional list of JAX devices. One device: the batch runs there (on CPU in
+                sub-batches of ``batch_block``). Several: the batch is split over them with
+                its trial axis sharded (B a multiple of their number; no sub-batches), and a
+                trial's numbers may then differ from a one-device run in the last bits (the
+                per-device batch compiles differently). The sweep engine never does this: it
+                gives each device whole chunks.
         Returns:
             dict of numpy arrays: every Observation field with leading axes (B, T), plus
-            ``time`` (T,) s, ``diverged`` (B,) bool, ``diverged_step`` (B,) int32.
+            ``time`` (T,) s, ``diverged`` (B,) bool, ``diverged_step`` (B,) int32 (-1: never),
+            ``diverged_series`` (B, T) bool.
         """
         return self.collect(self.launch(trial_keys, params, terrain_codes, nan_mask, devices))
 
@@ -184,141 +381,19 @@ class Simulator:
 
         ``rough_z_scale``, ``rough_corr_length``: scalar or (B,) m, the trials' ControllerParams fields.
         """
-        grid = self.cfg.robot.grid
-        keys = jax.vmap(lambda k: jax.random.fold_in(k, STREAM_TERRAIN))(trial_keys)
-        codes = jnp.asarray(terrain_codes)
-        scale = jnp.broadcast_to(jnp.asarray(rough_z_scale, jnp.float32), codes.shape)
-        corr = jnp.broadcast_to(jnp.asarray(rough_corr_length, jnp.float32), codes.shape)
-        return jax.vmap(lambda k, c, z, ell: terrain.terrain_heights(k, c, grid, z, ell))(keys, codes, scale, corr)
+        return terrain_batch(self.cfg.robot.grid, trial_keys, terrain_codes, rough_z_scale, rough_corr_length)
 
-    def initial_states(self, trial_keys, params: ControllerParams, terrain_codes):
-        """Initial TrialState batch (for oracle tests against CPU MuJoCo)."""
+    def initial_states(self, trial_keys, params: ControllerParams, terrain_codes) -> TrialState:
+        """Initial TrialState batch, exactly as the rollout starts (for oracle tests against CPU MuJoCo)."""
         b = len(terrain_codes)
         params = ControllerParams(*[jnp.asarray(np.broadcast_to(v, (b,)), jnp.float32) for v in params])
-        return self._init_batch(trial_keys, params, jnp.asarray(terrain_codes, jnp.int32))
+        return self._initial(trial_keys, params, jnp.asarray(terrain_codes, jnp.int32))
 
-    @functools.partial(jax.jit, static_argnums=0)
-    def _init_batch(self, trial_keys, params, codes):
-        heights = self.terrain(trial_keys, codes, params.rough_z_scale, params.rough_corr_length)
-        mb = self._batched_model(heights, codes)
-        return jax.vmap(self._init_one, in_axes=(self._batched_axes, 0, 0, 0, 0))(
-            mb, trial_keys, params, heights, codes
-        )
 
-    # ---- internals -----------------------------------------------------------------------------
-    def _delays(self, params):
-        """(rise, fall, head) delays in control steps, int32."""
-        return tuple(
-            delay_steps(t, self.cfg.control_dt, jnp) for t in (params.t_rise, params.t_fall, params.head_sync_delay)
-        )
-
-    def _batched_model(self, heights, codes):
-        grid = self.cfg.robot.grid
-        hfield = jax.vmap(lambda h: terrain.to_hfield_data(h, grid))(heights)
-        gz = jnp.where(codes == terrain.FLOATING, 0.0, -dims.GRAVITY)
-        gravity = jnp.stack([jnp.zeros_like(gz), jnp.zeros_like(gz), gz], axis=-1)
-        return jax.vmap(
-            lambda h, g: self.mx.tree_replace({"hfield_data": h, "opt.gravity": g}),
-            out_axes=self._batched_axes,
-        )(hfield, gravity)
-
-    def _init_one(self, m, key, params, heights, code) -> TrialState:
-        idx, cfg = self.index, self.cfg
-        n = cfg.robot.n_segments
-        rise, fall, _ = self._delays(params)
-        ctrl, yaw, roll = sample_initial_phases(
-            jax.random.fold_in(key, STREAM_PHASE), n, params, jnp.maximum(rise, fall)
-        )
-        heading = cfg.heading_spread * jax.random.uniform(
-            jax.random.fold_in(key, STREAM_POSE), (), minval=-1.0, maxval=1.0
-        )
-        qpos = jnp.asarray(self.mj_model.qpos0, jnp.float32)
-        qpos = qpos.at[3:7].set(jnp.array([jnp.cos(heading / 2), 0.0, 0.0, jnp.sin(heading / 2)]))
-        qpos = qpos.at[idx.yaw_qpos].set(yaw).at[idx.roll_qpos].set(roll)
-        data = self._data0.replace(qpos=qpos)
-        data = mjx.kinematics(m, data)
-        # Drop the robot so that its lowest foot clears the terrain under it.
-        feet = data.geom_xpos[idx.foot_geom].reshape(-1, 3)
-        r = dims.FOOT_RADIUS
-        offsets = jnp.array([[0, 0], [r, r], [r, -r], [-r, r], [-r, -r]], jnp.float32)
-        ground = jax.vmap(
-            lambda f: jnp.max(terrain.height_at(heights, f[0] + offsets[:, 0], f[1] + offsets[:, 1], cfg.robot.grid))
-        )(feet)
-        lift = jnp.max(ground + r - feet[:, 2]) + cfg.drop_clearance
-        lift = lift + jnp.where(code == terrain.FLOATING, cfg.floating_lift, 0.0)
-        data = self._data0.replace(qpos=qpos.at[2].add(lift))
-        setpoints = jnp.concatenate([yaw[:, None], roll], axis=1)
-        profile = ProfileState(setpoints, jnp.zeros_like(setpoints))
-        return TrialState(data, ctrl, profile, jnp.array(False), jnp.array(-1, jnp.int32))
-
-    def _control_and_step(self, m, st: TrialState, params, delays, step_index) -> TrialState:
-        idx, cfg = self.index, self.cfg
-        d = st.data
-        sensors = fsm.Sensors(
-            yaw=d.qpos[idx.yaw_qpos],
-            roll=d.qpos[idx.roll_qpos],
-            contact=d.sensordata[idx.touch_adr] > params.contact_threshold,
-        )
-        ctrl, targets = fsm.fsm_step(st.ctrl, sensors, params, delays)
-        goal = jnp.concatenate([targets.yaw[:, None], targets.roll], axis=1)
-        profile = profile_step(st.profile, goal, params.motor_max_speed, params.motor_max_accel, cfg.control_dt)
-        d = d.replace(ctrl=profile.position.reshape(-1))
-        for _ in range(cfg.control_decimation):
-            d = mjx.step(m, d)
-        bad = ~(
-            jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel)) & jnp.all(jnp.abs(d.qvel) < cfg.max_speed)
-        )
-        new = TrialState(d, ctrl, profile, st.diverged, st.diverged_step)
-        frozen = st.diverged | bad
-        kept = jax.tree_util.tree_map(lambda old, nw: jnp.where(frozen, old, nw), st, new)
-        newly = bad & ~st.diverged
-        return kept._replace(
-            diverged=frozen, diverged_step=jnp.where(newly, step_index, st.diverged_step).astype(jnp.int32)
-        )
-
-    def _observe(self, st: TrialState, heights) -> Observation:
-        idx = self.index
-        d = st.data
-        seg_pos = d.xpos[idx.seg_body]
-        centroid = seg_pos.mean(axis=0)
-        return Observation(
-            seg_pos=seg_pos,
-            seg_zaxis=d.xmat[idx.seg_body][:, :, 2],
-            foot_pos=d.geom_xpos[idx.foot_geom],
-            yaw=d.qpos[idx.yaw_qpos],
-            roll=d.qpos[idx.roll_qpos],
-            contact=d.sensordata[idx.touch_adr] > 0.0,
-            yaw_code=st.ctrl.yaw_code.astype(jnp.int8),
-            leg_code=st.ctrl.leg_code.astype(jnp.int8),
-            ground_z=terrain.height_at(heights, centroid[0], centroid[1], self.cfg.robot.grid),
-            diverged=st.diverged,
-            qpos=d.qpos if self.cfg.record_qpos else None,
-        )
-
-    def _rollout_impl(self, trial_keys, params, codes, nan_mask):
-        cfg = self.cfg
-        heights = self.terrain(trial_keys, codes, params.rough_z_scale, params.rough_corr_length)
-        mb = self._batched_model(heights, codes)
-        axes = self._batched_axes
-        st = jax.vmap(self._init_one, in_axes=(axes, 0, 0, 0, 0))(mb, trial_keys, params, heights, codes)
-        nan_vel = jnp.where(nan_mask[:, None], jnp.nan, st.data.qvel)
-        st = st._replace(data=st.data.replace(qvel=nan_vel))
-        delays = jax.vmap(self._delays)(params)
-        step_b = jax.vmap(self._control_and_step, in_axes=(axes, 0, 0, 0, None))
-        observe_b = jax.vmap(self._observe)
-        n_ctrl = cfg.obs_every // cfg.control_decimation
-
-        def sample(st, sample_index):
-            def one(st, j):
-                step_index = (sample_index * n_ctrl + j) * cfg.control_decimation
-                return step_b(mb, st, params, delays, step_index), None
-
-            st, _ = jax.lax.scan(one, st, jnp.arange(n_ctrl))
-            return st, observe_b(st, heights)
-
-        st, obs = jax.lax.scan(sample, st, jnp.arange(cfg.n_samples))
-        obs = jax.tree_util.tree_map(lambda x: jnp.swapaxes(x, 0, 1), obs)
-        return obs, st
+def _initial_states_from_keys(cfg: SimConfig, model: mjx.Model, trial_keys, params, terrain_codes) -> TrialState:
+    heights = terrain_batch(cfg.robot.grid, trial_keys, terrain_codes, params.rough_z_scale, params.rough_corr_length)
+    mb = batch_model(model, cfg.robot.grid, heights, terrain_codes)
+    return initial_states(cfg, mb, params, trial_keys, terrain_codes, heights)
 
 
 class _Blocks(NamedTuple):
