@@ -516,9 +516,7 @@ def test_resume_of_an_older_manifest_reads_its_runtime_entries(capsys, monkeypat
     store = ResultsDir(tmp_path / "out")
     store.create()
     info = {"platform": "cuda", "cache_dir": None, "devices_used": 4}
-    start_results_dir(
-        load_sweep(good), store, sweep_text=good.read_text(), runtime_info=info, deterministic_cpu=False
-    )
+    start_results_dir(load_sweep(good), store, sweep_text=good.read_text(), runtime_info=info, deterministic_cpu=False)
     assert _resume_runtime(capsys, monkeypatch, store.path) == Runtime(
         device="gpu", cache_dir=None, use_cache=False, devices="4", deterministic_cpu=False
     )

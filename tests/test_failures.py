@@ -30,6 +30,7 @@ transient_s = 0.2
 """
 
 
+@pytest.mark.slow  # two short sweeps in process
 def test_a_failing_metric_stops_the_run_and_resume_retries_its_chunk(capsys, monkeypatch, tmp_path):
     from segwalk_mjx.metrics import gait
 

@@ -11,6 +11,10 @@ import subprocess
 import sys
 import textwrap
 
+import pytest
+
+pytestmark = pytest.mark.slow  # sweeps on forced host devices
+
 SCRIPT = textwrap.dedent(
     """
     import os

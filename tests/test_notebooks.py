@@ -18,6 +18,8 @@ from pathlib import Path
 import pytest
 from test_report import TINY_SHAPE, build_tiny_results, subprocess_env
 
+pytestmark = pytest.mark.slow  # the notebooks simulate and report
+
 NOTEBOOKS = Path(__file__).resolve().parents[1] / "notebooks"
 NAMES = ("tour.py", "sweep_analysis.py")
 

@@ -95,6 +95,7 @@ def _segwalk(env, *args):
     return subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=900)
 
 
+@pytest.mark.slow  # a sweep and a re-simulation in subprocesses
 def test_render_resimulates_the_stored_trial_exactly(tmp_path):
     """Its [sim] (obs_every, heading spread), [physics], parameters, terrain and the recorded CPU
     math: the re-simulated trajectory is the saved one, sample for sample."""

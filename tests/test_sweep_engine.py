@@ -25,6 +25,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
+pytestmark = pytest.mark.slow  # whole sweeps in subprocesses
+
 SWEEP = """
 [sweep]
 name = "engine-test"
@@ -47,6 +49,8 @@ calibration_trials = 5
 timeseries_trials = 2
 """
 NAN_TRIALS = [9, 14, 24, 25, 26, 27, 28]
+# Seeds of the stop delays: a failure names its delays, and the same seed reproduces them.
+KILL_SEED, SIGNAL_SEED = 14, 15
 N_TRIALS = 32
 
 
@@ -224,8 +228,8 @@ def test_kill_and_resume(env, workdir, run4):
             break
         time.sleep(0.05)
     assert proc.poll() is None, "run ended before any chunk was in the ledger"
-    delay = random.uniform(0.0, 3.0)
-    print(f"killing {delay:.2f} s after the first ledger line")
+    delay = random.Random(KILL_SEED).uniform(0.0, 3.0)
+    print(f"killing {delay:.2f} s after the first ledger line (seed {KILL_SEED})")
     time.sleep(delay)
     assert proc.poll() is None, "run finished before the kill; make the sweep longer"
     os.kill(proc.pid, signal.SIGKILL)
@@ -356,10 +360,11 @@ def test_signals_stop_with_one_line_and_a_resumable_dir(env, workdir, run4):
     def sessions():
         return json.loads(manifest_path.read_text())["sessions"] if manifest_path.is_file() else []
 
+    rng = random.Random(SIGNAL_SEED)
     # During the first seconds (imports, JAX start; Ctrl-C was ignored 6 times in 10 there).
     for delay in (0.3, 1.0, 1.8, 2.6):
         proc = start(run)
-        time.sleep(delay + random.uniform(0, 0.3))
+        time.sleep(delay + rng.uniform(0, 0.3))
         proc.send_signal(signal.SIGINT)
         stdout, stderr = proc.communicate(timeout=60)
         assert proc.returncode == 130, (delay, stderr)
@@ -385,7 +390,7 @@ def test_signals_stop_with_one_line_and_a_resumable_dir(env, workdir, run4):
     # Ctrl-C in the middle of a resumed run, while a chunk simulates (the main thread is in XLA).
     proc = start(resume)
     assert _wait_for(lambda: ledger.is_file() and ledger.read_text().count("\n") >= 1, proc)
-    time.sleep(random.uniform(0.5, 2.0))
+    time.sleep(rng.uniform(0.5, 2.0))
     t = time.time()
     proc.send_signal(signal.SIGINT)
     stdout, stderr = proc.communicate(timeout=60)

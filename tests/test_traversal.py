@@ -16,6 +16,8 @@ from segwalk_mjx.sweep.config import sweep_from_dict
 from segwalk_mjx.sweep.engine import Runtime, run_sweep
 from segwalk_mjx.terrain.generators import feature_end
 
+pytestmark = pytest.mark.slow  # 45 s hill trials
+
 HILL_SWEEP = {
     "sweep": {"name": "hill-cpu", "seed": 3, "trials": 4, "chunk_size": 4, "duration_s": 45.0},
     "robot": {"segments": [3]},
