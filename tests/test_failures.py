@@ -31,8 +31,12 @@ transient_s = 0.2
 
 
 @pytest.mark.slow  # two short sweeps in process
-def test_a_failing_metric_stops_the_run_and_resume_retries_its_chunk(capsys, monkeypatch, tmp_path):
+@pytest.mark.parametrize("overlap", ["0", "1"], ids=["inline", "worker-thread"])
+def test_a_failing_metric_stops_the_run_and_resume_retries_its_chunk(capsys, monkeypatch, tmp_path, overlap):
+    """Inline (CPU) and in the worker thread that finishes chunks while the next one simulates."""
     from segwalk_mjx.metrics import gait
+
+    monkeypatch.setenv("SEGWALK_OVERLAP", overlap)
 
     sweep_file = tmp_path / "tiny.toml"
     sweep_file.write_text(TINY)
