@@ -187,8 +187,8 @@ def _reference_worker(args):
     robot, terrain, seconds, seed = args
     from segwalk_mjx.control.initial import STANCE_ROLL_RANGE
     from segwalk_mjx.model.dims import FOOT_RADIUS, LEG_LENGTH
+    from segwalk_mjx.sim.config import SimConfig
     from segwalk_mjx.sim.cpu import CpuReferenceRunner
-    from segwalk_mjx.sim.rollout import SimConfig
     from segwalk_mjx.terrain.generators import heights_numpy
 
     runner = CpuReferenceRunner(SimConfig(robot=robot, duration=seconds))

@@ -13,7 +13,7 @@ import numpy as np
 from segwalk_mjx.control.params import ControllerParams
 from segwalk_mjx.control.reference import ReferenceProfile, codes_of, controller_from_codes
 from segwalk_mjx.model.builder import ModelIndex, build_model
-from segwalk_mjx.sim.rollout import SimConfig
+from segwalk_mjx.sim.config import SimConfig
 from segwalk_mjx.terrain import generators as terrain
 
 
