@@ -60,6 +60,7 @@ from pathlib import Path
 import numpy as np
 
 from segwalk_mjx.control.params import PARAM_NAMES, ControllerParams
+from segwalk_mjx.errors import ChunkError
 from segwalk_mjx.model import dims
 from segwalk_mjx.sweep.config import (
     Chunk,
@@ -99,15 +100,69 @@ class Runtime:
     cache_dir: str | None = None  # None: $SEGWALK_CACHE_DIR or DEFAULT_CACHE_DIR
     use_cache: bool = True
     deterministic_cpu: bool = True
-    devices: str | None = None  # "all" or a count: shard each chunk's trials over that many devices
+    devices: str | None = None  # "all" or a count: whole chunks run on that many devices at once, one each
 
 
-def _backends_initialized() -> bool:
+GPU_PLATFORMS = ("gpu", "cuda", "rocm")
+
+
+def runtime_record(rt: Runtime, info: dict) -> dict:
+    """The runtime settings of a session as ``resume`` restores them (``Runtime`` fields).
+
+    The device kind JAX actually used is recorded (not only the one asked for), and the cache
+    directory as resolved, so a resume in another shell or on another machine runs alike or
+    fails loudly (no GPU: a one-line error naming ``--device``).
+    """
+    used = info.get("platform")
+    device = rt.device or (None if used is None else ("gpu" if used in GPU_PLATFORMS else "cpu"))
+    return {
+        "device": device,
+        "devices": rt.devices,
+        "cache_dir": info.get("cache_dir") or rt.cache_dir,
+        "use_cache": rt.use_cache,
+        "deterministic_cpu": rt.deterministic_cpu,
+    }
+
+
+def recorded_runtime(manifest: dict) -> Runtime:
+    """The runtime of the latest session that recorded its settings (``runtime_record``).
+
+    Manifests of older versions record no settings: the device kind, cache directory, CPU math
+    and device count are then read from the manifest's ``device``, ``cache_dir``, ``runtime``
+    and the last session's ``devices_used``.
+    """
+    for session in reversed(manifest.get("sessions") or []):
+        if isinstance(session.get("runtime_settings"), dict):
+            known = {f.name for f in dataclasses.fields(Runtime)}
+            return Runtime(**{k: v for k, v in session["runtime_settings"].items() if k in known})
+    used = (manifest.get("device") or {}).get("platform")
+    sessions = manifest.get("sessions") or [{}]
+    n_dev = int(sessions[-1].get("devices_used") or 1)
+    cache_dir = manifest.get("cache_dir")
+    return Runtime(
+        device=None if used is None else ("gpu" if used in GPU_PLATFORMS else "cpu"),
+        cache_dir=cache_dir,
+        use_cache=cache_dir is not None,
+        deterministic_cpu=bool((manifest.get("runtime") or {}).get("deterministic_cpu", True)),
+        devices=str(n_dev) if n_dev > 1 else None,
+    )
+
+
+def _backends_initialized(log) -> bool:
+    """Whether JAX has started its backends (then XLA flags and the platform can no longer change).
+
+    JAX has no public predicate for this; ``xla_bridge.backends_are_initialized`` is private.
+    If it moves, say so and assume JAX has not started (true whenever the CLI calls us).
+    """
     try:
         from jax._src import xla_bridge
 
         return bool(xla_bridge.backends_are_initialized())
-    except Exception:  # pragma: no cover - private API moved
+    except (ImportError, AttributeError) as exc:
+        log(
+            f"warning: cannot tell whether JAX has already started ({type(exc).__name__}: {exc}); assuming it "
+            "has not, so XLA_FLAGS and --device are applied as if before its start"
+        )
         return False
 
 
@@ -121,7 +176,7 @@ def configure_runtime(rt: Runtime, log=None) -> dict:
     import jax
 
     info: dict = {}
-    initialized = _backends_initialized()
+    initialized = _backends_initialized(log)
     flags = os.environ.get("XLA_FLAGS", "")
     if rt.deterministic_cpu and platform.machine().lower() in ("x86_64", "amd64") and "xla_cpu_max_isa" not in flags:
         if initialized:
@@ -323,7 +378,6 @@ class _Run:
         self.warned: set[str] = set()
         self.phasers: dict[int, object] = {}  # case_id -> Phaser | None (failed)
         self.failed_cases: set[int] = set()
-        self.metric_failures = 0
         self.session = len(manifest.get("sessions", [])) - 1
         self.bar = None
         m = sweep.metrics
@@ -335,7 +389,7 @@ class _Run:
             phase_backend=m["phase_backend"],
         )
         self.nominal_height = dims.unloaded_height(NOMINAL_ROLL)
-        self.devices = None  # shard chunks over these (None: one device)
+        self.devices = None  # whole chunks go to these devices in turn (None: the default device)
         # Trials per sub-batch by segment count, as recorded for this session (see batch_blocks).
         self.batch_block = (manifest["sessions"][-1].get("batch_block") if manifest.get("sessions") else None) or {}
         n_dev = int(manifest["sessions"][-1].get("devices_used") or 1) if manifest.get("sessions") else 1
@@ -378,7 +432,9 @@ class _Run:
 
         try:
             with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
+                # NumPy's on the NaN frames of diverged calibration trials, and Phaser.fit's notes on
+                # channels it switched off: the fit's outcome is in the Phaser file. Others pass.
+                warnings.simplefilter("ignore", RuntimeWarning)
                 phaser = fit_phaser_from_obs(trial_obs, order=self.sweep.metrics["phaser_order"])
             arrays = phaser.to_dict()
             atomic_write_npz(self.store.phaser_path(case_id), arrays)
@@ -427,7 +483,9 @@ class _Run:
         return one
 
     # ---- rows ----------------------------------------------------------------------------------
-    def summarize(self, chunk_ids: np.ndarray, obs: dict):
+    def summarize(self, chunk_ids: np.ndarray, obs: dict, chunk_id: int | None = None):
+        """Rows of the trials ``chunk_ids`` (one chunk). A metric that raises stops the run with a
+        ``ChunkError`` naming the chunk and the case: no NaN rows, and the chunk stays pending."""
         import pandas as pd
 
         from segwalk_mjx.metrics.gait import SUMMARY_KEYS, summarize_batch
@@ -439,7 +497,6 @@ class _Run:
         metrics["fell"] = np.zeros(len(chunk_ids), bool)
         metrics["diverged"] = np.zeros(len(chunk_ids), bool)
         phase_ok = np.ones(len(chunk_ids), bool)
-        metrics_ok = np.ones(len(chunk_ids), bool)
         for case_id in np.unique(cases):
             idx = np.flatnonzero(cases == case_id)
             phaser = self.phasers[int(case_id)]
@@ -448,7 +505,7 @@ class _Run:
             sub = _slice_obs(obs, idx)
             try:
                 with warnings.catch_warnings():
-                    warnings.simplefilter("ignore", RuntimeWarning)
+                    warnings.simplefilter("ignore", RuntimeWarning)  # NaN windows of diverged trials
                     res = summarize_batch(
                         sub,
                         phaser if phaser is not None else _NaNPhaser(),
@@ -456,18 +513,16 @@ class _Run:
                         body_length=n * dims.SEGMENT_SPACING,
                         **self.summary_options,
                     )
-                for k in SUMMARY_KEYS:
-                    metrics[k][idx] = res[k]
             except Exception as exc:
-                self.metric_failures += len(idx)
-                metrics_ok[idx] = False
-                phase_ok[idx] = False
-                self.warn_once(
-                    "metrics",
-                    f"summarize_batch failed for {sweep.cases[int(case_id)].describe()} "
-                    f"({type(exc).__name__}: {str(exc).splitlines()[0][:200] if str(exc) else ''}); its metrics are "
-                    "NaN (metrics_ok = False). Reported once; see the manifest for the count.",
-                )
+                first = str(exc).splitlines()[0][:300] if str(exc) else ""
+                ids = chunk_ids[idx]
+                raise ChunkError(
+                    f"metrics of chunk {chunk_id} failed for {sweep.cases[int(case_id)].describe()} "
+                    f"(trials {int(ids.min())}..{int(ids.max())}): {type(exc).__name__}: {first}; the chunk is not "
+                    f"saved, and `segwalk resume {self.store.path}` runs it again"
+                ) from exc
+            for k in SUMMARY_KEYS:
+                metrics[k][idx] = res[k]
         table = sweep.trial_table(chunk_ids)
         table.update(sweep.trial_params(chunk_ids))
         diverged = np.asarray(obs["diverged"], bool) | metrics["diverged"].astype(bool)
@@ -481,12 +536,13 @@ class _Run:
         # reach (terrains without a feature count as traversed).
         centroid_x = np.asarray(obs["seg_pos"][:, :, :, 0], np.float64).mean(axis=-1)  # (B, T) m
         table["progress_m"] = centroid_x[:, -1] - centroid_x[:, 0]
-        from segwalk_mjx.terrain.generators import feature_end
+        from segwalk_mjx.terrain.kinds import feature_end
 
         ends = np.array([feature_end(t) for t in table["terrain"]], np.float64)
         table["traversed"] = np.where(np.isnan(ends), True, centroid_x[:, -1] > ends) & ~diverged
         table["phase_ok"] = phase_ok & ~diverged
-        table["metrics_ok"] = metrics_ok
+        # True in every row: a failed metric stops the run (ChunkError); kept for the table format.
+        table["metrics_ok"] = np.ones(len(chunk_ids), bool)
         return pd.DataFrame(table)
 
     def write_timeseries(self, chunk_ids: np.ndarray, obs: dict):
@@ -525,7 +581,7 @@ class _Run:
         return records
 
     def finish_chunk(self, chunk: Chunk, obs: dict, t0: float):
-        frame = self.summarize(chunk.trial_ids, obs)
+        frame = self.summarize(chunk.trial_ids, obs, chunk.chunk_id)
         store = self.store
         files = {store.relative(store.chunk_path(chunk.chunk_id)): store.write_chunk(chunk.chunk_id, frame)}
         files.update(self.write_timeseries(chunk.trial_ids, obs))
@@ -738,7 +794,6 @@ def _execute(sweep: Sweep, store: ResultsDir, manifest: dict, *, nan_trial_ids, 
             "fell": int(df["fell"].sum()),
             "locked": int(np.isfinite(df["lock_time_periods"]).sum()),
             "phase_failed_cases": len(failed),
-            "metric_failed_trials": int((~df["metrics_ok"]).sum()),
             "table": table_record,  # size and sha256 of trials.parquet, checked when it is read
         }
         session.update(end_time=now_iso(), wall_s=round(time.time() - t0, 3), status="complete")
@@ -829,6 +884,7 @@ def run_sweep(
     runtime = runtime or Runtime()
     info = configure_runtime(runtime, log=log)  # before creating anything: a missing GPU leaves no trace
     info["batch_block"] = batch_blocks(sweep, info.get("platform"))
+    info["runtime_settings"] = runtime_record(runtime, info)
     store.create()
     store.lock()
     try:
@@ -903,12 +959,19 @@ def resume_sweep(
     *,
     sweep_file=None,
     runtime: Runtime | None = None,
+    runtime_overrides: dict | None = None,
     argv=None,
     progress: bool = True,
     log=None,
 ) -> dict:
     """Continue the run in ``out``; refuse if its sweep (stored copy, original file or
-    ``sweep_file``) changed since the run started."""
+    ``sweep_file``) changed since the run started.
+
+    ``runtime``: run with exactly these settings. Without it the run's recorded settings are
+    kept (``recorded_runtime``: device, devices, cache, CPU math), with ``runtime_overrides``
+    (``Runtime`` field -> value, e.g. the options given to ``segwalk resume``) applied on top.
+    The sub-batch sizes are kept whenever the platform is the same.
+    """
     log = log or _stderr
     store = ResultsDir(out)
     if not store.path.is_dir():
@@ -974,6 +1037,12 @@ def resume_sweep(
         _clean_temp_files(store)
         for d in (store.chunks_dir, store.phasers_dir, store.timeseries_dir):
             d.mkdir(exist_ok=True)
+        if runtime is None:
+            known = {f.name for f in dataclasses.fields(Runtime)}
+            unknown = sorted(set(runtime_overrides or {}) - known)
+            if unknown:
+                raise ValueError(f"runtime_overrides: unknown Runtime fields {unknown}")
+            runtime = dataclasses.replace(recorded_runtime(manifest), **(runtime_overrides or {}))
         # The session is on record before JAX starts, so a stop at any moment is recorded.
         session = _new_session(argv, {})
         manifest["status"] = "running"
@@ -982,8 +1051,8 @@ def resume_sweep(
             session["damaged"] = [f"{rel}: {why}" for rel, why in damaged.items()]
         store.write_manifest(manifest)
         with _recorded(session, store, manifest):  # JAX's start, and anything before _execute
-            runtime = runtime or Runtime(deterministic_cpu=manifest.get("runtime", {}).get("deterministic_cpu", True))
             info = configure_runtime(runtime, log=log)
+            info["runtime_settings"] = runtime_record(runtime, info)
             # Keep the sub-batch sizes the run started with, unless the platform changed.
             same_platform = (manifest.get("device") or {}).get("platform") == info.get("platform")
             kept = (manifest.get("runtime") or {}).get("batch_block") if same_platform else None
