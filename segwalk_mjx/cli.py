@@ -74,6 +74,24 @@ def _add_runtime_args(p: argparse.ArgumentParser):
     )
 
 
+def _add_ray_arg(p: argparse.ArgumentParser):
+    p.add_argument(
+        "--ray",
+        nargs="?",
+        const="auto",
+        metavar="ADDRESS",
+        type=_ray_address,
+        help="run the chunks on a Ray cluster (ADDRESS, or 'auto' / none: Ray's usual rules, a local cluster "
+        "if none is found); see docs/CLUSTER.md",
+    )
+
+
+def _ray_address(text: str) -> str:
+    if not text.strip():
+        raise argparse.ArgumentTypeError("empty address; give HOST:PORT, ray://HOST:PORT or auto")
+    return text.strip()
+
+
 def _runtime(args, deterministic_cpu: bool | None = None):
     from segwalk_mjx.sweep.engine import Runtime
 
@@ -81,7 +99,12 @@ def _runtime(args, deterministic_cpu: bool | None = None):
     if deterministic_cpu is not None:
         kw["deterministic_cpu"] = deterministic_cpu
     return Runtime(
-        device=args.device, cache_dir=args.cache_dir, use_cache=not args.no_cache, devices=args.devices, **kw
+        device=args.device,
+        cache_dir=args.cache_dir,
+        use_cache=not args.no_cache,
+        devices=args.devices,
+        ray=getattr(args, "ray", None),
+        **kw,
     )
 
 
@@ -134,6 +157,7 @@ def _args_run(p):
         action="store_true",
         help="let XLA use FMA on CPU (faster on some CPUs; results then depend on the chunk size)",
     )
+    _add_ray_arg(p)
     p.add_argument("--nan-trials", type=_id_list, default=[], help=argparse.SUPPRESS)  # testing hook
 
 
@@ -167,6 +191,9 @@ def _args_resume(p):
     p.add_argument("dir", metavar="DIR")
     p.add_argument("--sweep", metavar="SWEEP.toml", help="check this sweep file against the stored sweep")
     _add_runtime_args(p)
+    where = p.add_mutually_exclusive_group()
+    _add_ray_arg(where)  # default: as the run was started (the manifest's runtime.ray)
+    where.add_argument("--local", action="store_true", help="run in this process although the run used Ray")
 
 
 def cmd_resume(args) -> int:
@@ -178,6 +205,7 @@ def cmd_resume(args) -> int:
         runtime=None if (args.device is None and args.cache_dir is None and not args.no_cache) else _runtime(args),
         argv=["segwalk", *args._argv],
         progress=not args.no_progress,
+        use_ray=False if args.local else args.ray,
     )
     _print_result(res)
     return 0

@@ -100,6 +100,7 @@ class Runtime:
     use_cache: bool = True
     deterministic_cpu: bool = True
     devices: str | None = None  # "all" or a count: shard each chunk's trials over that many devices
+    ray: str | None = None  # Ray cluster address ("auto": Ray's usual rules): chunks run there
 
 
 def _backends_initialized() -> bool:
@@ -180,6 +181,17 @@ def configure_runtime(rt: Runtime, log=None) -> dict:
             raise UserError(f"--devices={rt.devices}: {len(devices)} device(s) here; use 'all' or 1..{len(devices)}")
         info["devices_used"] = want
     return info
+
+
+def _configure_session(runtime: Runtime, sweep: Sweep, log) -> dict:
+    """``configure_runtime`` here; with ``runtime.ray`` also connect to the cluster and start its
+    workers, whose runtime the manifest then records (they run the trials)."""
+    if runtime.ray is None:
+        return configure_runtime(runtime, log=log)
+    from segwalk_mjx.sweep import ray_backend
+
+    cluster = ray_backend.connect(runtime, sweep.n_chunks(), log)
+    return cluster.runtime_info(configure_runtime(ray_backend.driver_runtime(runtime), log=log))
 
 
 def get_simulator(cfg, batch_block: int | None = None):
@@ -302,6 +314,21 @@ def _diff_resolved(a: dict, b: dict, prefix: str = "") -> list[str]:
     return out
 
 
+def fit_phaser_arrays(trial_obs: list[dict], order: int) -> tuple[dict, object]:
+    """(arrays to save, Phaser or None) of a case's calibration trials; a failed fit (too little
+    data, degenerate signals, ...) gives the failure marker ``{failed, error}`` and None."""
+    from segwalk_mjx.metrics.gait import fit_phaser_from_obs
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            phaser = fit_phaser_from_obs(trial_obs, order=order)
+        return phaser.to_dict(), phaser
+    except Exception as exc:
+        msg = f"{type(exc).__name__}: {exc}".splitlines()[0][:300]
+        return {"failed": np.array(True), "error": np.array(msg)}, None
+
+
 # ---------------------------------------------------------------------------------------------
 # The run.
 
@@ -374,25 +401,28 @@ class _Run:
         return True
 
     def fit_phaser(self, case_id: int, trial_obs: list[dict]):
-        from segwalk_mjx.metrics.gait import fit_phaser_from_obs
+        arrays, phaser = fit_phaser_arrays(trial_obs, self.sweep.metrics["phaser_order"])
+        self.save_phaser(case_id, arrays, phaser)
 
-        try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                phaser = fit_phaser_from_obs(trial_obs, order=self.sweep.metrics["phaser_order"])
-            arrays = phaser.to_dict()
-            atomic_write_npz(self.store.phaser_path(case_id), arrays)
-            self.phasers[case_id] = phaser
-        except Exception as exc:  # too little data, degenerate signals, ...
-            msg = f"{type(exc).__name__}: {exc}".splitlines()[0][:300]
-            atomic_write_npz(self.store.phaser_path(case_id), {"failed": np.array(True), "error": np.array(msg)})
-            self.phasers[case_id] = None
-            self.failed_cases.add(case_id)
-            self.warn_once(
-                "phaser",
-                f"Phaser fit failed for {self.sweep.cases[case_id].describe()} ({msg}); phase metrics of "
-                "such cases are NaN (phase_ok = False). Reported once; see the manifest for the count.",
-            )
+    def save_phaser(self, case_id: int, arrays: dict, phaser=None):
+        """Write a fitted Phaser (or the failure marker) before any row uses it, then use it."""
+        atomic_write_npz(self.store.phaser_path(case_id), arrays)
+        self.use_phaser(case_id, arrays, phaser)
+
+    def use_phaser(self, case_id: int, arrays: dict, phaser=None):
+        """Use the Phaser ``arrays`` (``fit_phaser_arrays`` output) for this case's rows."""
+        from segwalk_mjx.metrics.phaser import Phaser
+
+        if not bool(arrays.get("failed", False)):
+            self.phasers[case_id] = phaser if phaser is not None else Phaser.from_dict(arrays)
+            return
+        self.phasers[case_id] = None
+        self.failed_cases.add(case_id)
+        self.warn_once(
+            "phaser",
+            f"Phaser fit failed for {self.sweep.cases[case_id].describe()} ({arrays['error']}); phase metrics of "
+            "such cases are NaN (phase_ok = False). Reported once; see the manifest for the count.",
+        )
 
     # ---- simulation --------------------------------------------------------------------------
     def simulate(self, sim, ids: np.ndarray) -> dict:
@@ -489,13 +519,14 @@ class _Run:
         table["metrics_ok"] = metrics_ok
         return pd.DataFrame(table)
 
-    def write_timeseries(self, chunk_ids: np.ndarray, obs: dict):
+    def timeseries_arrays(self, chunk_ids: np.ndarray, obs: dict) -> dict[int, dict]:
+        """trial_id -> arrays of the kept time series among ``chunk_ids``."""
         sweep = self.sweep
         every = sweep.output["timeseries_every"]
         keep = sweep.output["timeseries_trials"]
-        records: dict[str, dict] = {}
+        series: dict[int, dict] = {}
         if keep <= 0:
-            return records
+            return series
         cases = sweep.case_of(chunk_ids)
         params = sweep.trial_params(chunk_ids)
         for i, tid in enumerate(chunk_ids):
@@ -520,15 +551,20 @@ class _Run:
                 else np.float64(np.nan),
                 **{f"param_{k}": np.float64(v[i]) for k, v in params.items()},
             )
-            path = self.store.timeseries_path(int(tid))
-            records[self.store.relative(path)] = atomic_write_npz(path, arrays)
-        return records
+            series[int(tid)] = arrays
+        return series
 
     def finish_chunk(self, chunk: Chunk, obs: dict, t0: float):
         frame = self.summarize(chunk.trial_ids, obs)
+        self.record_chunk(chunk, frame, self.timeseries_arrays(chunk.trial_ids, obs), t0)
+
+    def record_chunk(self, chunk: Chunk, frame, series: dict[int, dict], t0: float):
+        """Write a summarised chunk (rows, kept time series), then its ledger line."""
         store = self.store
         files = {store.relative(store.chunk_path(chunk.chunk_id)): store.write_chunk(chunk.chunk_id, frame)}
-        files.update(self.write_timeseries(chunk.trial_ids, obs))
+        for tid, arrays in series.items():
+            path = store.timeseries_path(tid)
+            files[store.relative(path)] = atomic_write_npz(path, arrays)
         # The Phasers its rows used: checked by parsing (a refit may rewrite them), not by checksum.
         for c in np.unique(self.sweep.case_of(chunk.trial_ids)):
             files[store.relative(store.phaser_path(int(c)))] = None
@@ -613,6 +649,12 @@ class _Run:
             raise RuntimeError(f"internal: chunks {[c.chunk_id for c, _, _ in buffer]} lack a Phaser")
 
     def calibrate_dedicated(self, sim, case_ids: list[int]):
+        for c, (arrays, phaser) in self.calibration_phasers(sim, case_ids).items():
+            self.save_phaser(c, arrays, phaser)
+
+    def calibration_phasers(self, sim, case_ids: list[int]) -> dict[int, tuple[dict, object]]:
+        """Simulate the calibration trials of ``case_ids`` in chunk-size batches and fit each
+        case's Phaser: case_id -> ``fit_phaser_arrays`` output."""
         sweep = self.sweep
         ids = np.concatenate([sweep.calibration_ids(sweep.cases[c]) for c in case_ids])
         got: dict[int, dict] = {}
@@ -621,9 +663,10 @@ class _Run:
             obs = self.simulate(sim, part)
             for i, tid in enumerate(part):
                 got[int(tid)] = self.trial_obs(obs, i)
-        for c in case_ids:
-            cal = sweep.calibration_ids(sweep.cases[c])
-            self.fit_phaser(c, [got[int(t)] for t in cal])
+        order = sweep.metrics["phaser_order"]
+        return {
+            c: fit_phaser_arrays([got[int(t)] for t in sweep.calibration_ids(sweep.cases[c])], order) for c in case_ids
+        }
 
     def run(self):
         from tqdm import tqdm
@@ -715,7 +758,10 @@ def _execute(sweep: Sweep, store: ResultsDir, manifest: dict, *, nan_trial_ids, 
     session["overlap"] = overlap
 
     with _recorded(session, store, manifest, t0):
-        run = _Run(
+        run_class = _Run
+        if session.get("ray"):
+            from segwalk_mjx.sweep.ray_backend import RayRun as run_class
+        run = run_class(
             sweep,
             store,
             manifest,
@@ -827,7 +873,7 @@ def run_sweep(
         return prepared
     store = prepared
     runtime = runtime or Runtime()
-    info = configure_runtime(runtime, log=log)  # before creating anything: a missing GPU leaves no trace
+    info = _configure_session(runtime, sweep, log)  # before creating anything: a missing GPU leaves no trace
     info["batch_block"] = batch_blocks(sweep, info.get("platform"))
     store.create()
     store.lock()
@@ -884,6 +930,8 @@ def start_results_dir(
         "testing": {"nan_trial_ids": sorted(int(i) for i in nan_trial_ids)},
         "sessions": [_new_session(argv, info)],
     }
+    if info.get("ray"):  # kept by resume
+        manifest["runtime"]["ray"] = info["ray"]["address"]
     manifest["results_depend_on"] = results_depend_on(info, manifest["versions"])
     if sweep_text is not None:
         # The text is kept in the manifest too, so a damaged copy can be restored by resume.
@@ -906,9 +954,13 @@ def resume_sweep(
     argv=None,
     progress: bool = True,
     log=None,
+    use_ray: str | bool | None = None,
 ) -> dict:
     """Continue the run in ``out``; refuse if its sweep (stored copy, original file or
-    ``sweep_file``) changed since the run started."""
+    ``sweep_file``) changed since the run started.
+
+    ``use_ray``: a Ray cluster address for this session; None keeps the run's (the manifest's
+    ``runtime.ray``, absent for a local run); False runs in this process."""
     log = log or _stderr
     store = ResultsDir(out)
     if not store.path.is_dir():
@@ -983,7 +1035,11 @@ def resume_sweep(
         store.write_manifest(manifest)
         with _recorded(session, store, manifest):  # JAX's start, and anything before _execute
             runtime = runtime or Runtime(deterministic_cpu=manifest.get("runtime", {}).get("deterministic_cpu", True))
-            info = configure_runtime(runtime, log=log)
+            address = (manifest.get("runtime") or {}).get("ray") if use_ray is None else (use_ray or None)
+            runtime = dataclasses.replace(runtime, ray=address)
+            info = _configure_session(runtime, sweep, log)
+            if use_ray is not None:  # the latest explicit choice is what a later plain resume keeps
+                manifest.setdefault("runtime", {})["ray"] = address
             # Keep the sub-batch sizes the run started with, unless the platform changed.
             same_platform = (manifest.get("device") or {}).get("platform") == info.get("platform")
             kept = (manifest.get("runtime") or {}).get("batch_block") if same_platform else None
