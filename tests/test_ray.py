@@ -114,7 +114,8 @@ class LocalCluster:
         )
         if res.returncode != 0:
             self.stop()
-            raise RuntimeError(f"ray start {' '.join(map(str, args))} failed:\n{res.stdout[-2000:]}{res.stderr[-2000:]}")
+            tail = res.stdout[-2000:] + res.stderr[-2000:]
+            raise RuntimeError(f"ray start {' '.join(map(str, args))} failed:\n{tail}")
 
     def pids(self) -> list[int]:
         """This cluster's processes: those naming its temp dir or port, and their descendants."""
