@@ -49,7 +49,11 @@ from segwalk_mjx.sweep.engine import (
     configure_runtime,
     fit_phaser_arrays,
     get_simulator,
+    package_versions,
 )
+
+# What a trial's numbers depend on, besides the device: these must match on driver and workers.
+LIBRARIES = ("jax", "jaxlib", "mujoco", "mujoco-mjx", "numpy", "scipy")
 
 RAY_MISSING = '--ray: Ray is not installed; pip install "segwalk_mjx[ray]"'
 CALL_RETRIES = 3  # restarts of a dead worker, and retries of the call it was running
@@ -107,6 +111,7 @@ class ChunkWorker:
             "pid": os.getpid(),
             "node": ray.util.get_node_ip_address(),
             "host": platform.node(),
+            "versions": package_versions(),
             "messages": self.messages,
         }
 
@@ -237,6 +242,18 @@ class Cluster:
                 f"warning: the Ray workers differ in {', '.join(mixed)}; trials may differ in the last bits "
                 "depending on the worker that ran them (each worker is listed in the manifest's session)"
             )
+        here = package_versions()
+        for w in self.workers:
+            differ = [
+                f"{k} {w['versions'].get(k)} (driver {here.get(k)})"
+                for k in LIBRARIES
+                if w["versions"].get(k) != here.get(k)
+            ]
+            if differ:
+                self.log(
+                    f"warning: Ray worker {w['host']}:{w['pid']} has other library versions: {', '.join(differ)}; "
+                    "its trials may differ from a local run's (the manifest records the driver's versions)"
+                )
         info = dict(driver_info)
         info.update({k: first.get(k) for k in keys})
         info.update(device_count=len(self.workers), devices_used=1)
@@ -244,7 +261,7 @@ class Cluster:
             "address": self.address,
             "resource": self.resource,
             "workers": [
-                {k: w.get(k) for k in ("host", "node", "pid", "platform", "device_kind", "cache_dir")}
+                {k: w.get(k) for k in ("host", "node", "pid", "platform", "device_kind", "cache_dir", "versions")}
                 for w in self.workers
             ],
             "driver_platform": driver_info.get("platform"),
