@@ -66,6 +66,15 @@ def test_ray_flag_rejects_an_empty_address(tmp_path, capsys):
     assert code == 2 and "--ray: empty address" in capsys.readouterr().err
 
 
+def test_ray_flag_names_an_address_nothing_answers_at(tmp_path, capsys):
+    pytest.importorskip("ray", reason='Ray is not installed (pip install "segwalk_mjx[ray]")')
+    (tmp_path / "s.toml").write_text(SWEEP)
+    address = f"127.0.0.1:{_free_port()}"
+    code = cli.main(["run", str(tmp_path / "s.toml"), "--out", str(tmp_path / "out"), "--ray", address])
+    assert code == 2 and f"--ray {address}: no Ray head answers there" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
 # ---- a local cluster ------------------------------------------------------------------------------
 
 

@@ -1037,6 +1037,8 @@ def resume_sweep(
             runtime = runtime or Runtime(deterministic_cpu=manifest.get("runtime", {}).get("deterministic_cpu", True))
             address = (manifest.get("runtime") or {}).get("ray") if use_ray is None else (use_ray or None)
             runtime = dataclasses.replace(runtime, ray=address)
+            if address and use_ray is None:
+                log(f"the run used Ray: resuming on --ray {address} (--local resumes in this process)")
             info = _configure_session(runtime, sweep, log)
             if use_ray is not None:  # the latest explicit choice is what a later plain resume keeps
                 manifest.setdefault("runtime", {})["ray"] = address

@@ -37,6 +37,7 @@ again (``RESUBMITS``). A dead driver loses the chunks in flight: ``segwalk resum
 from __future__ import annotations
 
 import dataclasses
+import logging
 import os
 import time
 
@@ -214,13 +215,20 @@ class Cluster:
         import signal
 
         ray = self.ray
+        if address is not None:
+            _check_reachable(address)
         # ray.init sets its own SIGTERM handler; the CLI's (signals.py) must stay in charge.
         saved = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
         # Workers run this driver's segwalk_mjx (shipped with the job), so they compute with
         # the same code whatever version their nodes have installed.
         package = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
         try:
-            ray.init(address=address, runtime_env={"py_modules": [package]}, log_to_driver=False)
+            ray.init(
+                address=address,
+                runtime_env={"py_modules": [package]},
+                log_to_driver=False,
+                logging_level=logging.WARNING,  # stderr keeps segwalk's own messages
+            )
         except (ConnectionError, RuntimeError, ValueError) as exc:
             first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
             raise UserError(f"--ray {self.address}: cannot connect to a Ray cluster ({first})") from None
@@ -273,6 +281,24 @@ class Cluster:
             self.ray.kill(a)
         self.actors = []
         self.ray.shutdown()
+
+
+def _check_reachable(address: str, timeout_s: float = 10.0):
+    """Fail fast on a HOST:PORT nothing listens on (``ray.init`` keeps retrying for minutes)."""
+    import socket
+
+    host, sep, port = address.removeprefix("ray://").rpartition(":")
+    if not sep or not port.isdigit():
+        if address in ("local",):  # Ray's own keyword: start a new local cluster
+            return
+        raise UserError(f"--ray {address}: not an address; give HOST:PORT (the head's port) or auto")
+    try:
+        socket.create_connection((host, int(port)), timeout=timeout_s).close()
+    except OSError as exc:
+        raise UserError(
+            f"--ray {address}: no Ray head answers there ({exc.strerror or exc}); start one (docs/CLUSTER.md) "
+            "or check the address"
+        ) from None
 
 
 def connect(runtime: Runtime, max_workers: int, log) -> Cluster:
