@@ -265,3 +265,14 @@ def test_resume_with_ray_after_the_driver_was_killed(env, workdir, cluster, loca
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["status"] == "complete" and len(manifest["sessions"]) == 2
     assert all(s.get("ray", {}).get("address") == cluster.address for s in manifest["sessions"])
+
+    # A lost Phaser: a plain resume keeps the run's cluster and re-runs its calibration chunks there.
+    (out / "phasers" / "case_000001.npz").unlink()
+    res = segwalk(env, "resume", out, "--no-progress")
+    assert res.returncode == 0, res.stderr
+    assert f"resuming on --ray {cluster.address}" in res.stderr
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert len(manifest["sessions"]) == 3 and manifest["sessions"][-1]["ray"]["address"] == cluster.address
+    rerun = [e["chunk"] for e in ledger(out) if e["session"] == 2]
+    assert sorted(rerun) == [4, 5]  # case 1's calibration trials 4 and 5, one per chunk
+    pd.testing.assert_frame_equal(table(out), expected, check_exact=True)

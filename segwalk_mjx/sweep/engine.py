@@ -28,6 +28,9 @@ Flow of :func:`run_sweep` (``segwalk run``) and :func:`resume_sweep` (``segwalk 
    holding a case's block, which wait for its Phaser).
 5. At the end ``trials.parquet`` (all rows sorted by trial_id) and the completed manifest.
 
+With ``Runtime.ray`` (``--ray``) steps 2-4 run on a Ray cluster's workers (``ray_backend``); this
+process still writes every file, in the same formats.
+
 Resume first checks every file it will rely on (:func:`check_results`: sizes and sha256 from
 the ledger, Phasers parsed) and simulates again the chunks of damaged ones, so a damaged
 directory never needs a human to delete files. A signal stops a run at any moment: the session
