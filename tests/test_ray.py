@@ -109,7 +109,8 @@ class LocalCluster:
         self.port = _free_port()
         self.address = f"127.0.0.1:{self.port}"
         self.env = env
-        common = ["--node-ip-address", "127.0.0.1", "--disable-usage-stats"]
+        # A small object store per node: three nodes on one CI machine must not claim its memory.
+        common = ["--node-ip-address", "127.0.0.1", "--disable-usage-stats", "--object-store-memory", 200_000_000]
         self._start(
             "--head", "--port", self.port, "--num-cpus", 0, "--temp-dir", self.temp_dir, "--include-dashboard",
             "false", "--dashboard-port", _free_port(), "--ray-client-server-port", _free_port(), *common,
@@ -274,5 +275,6 @@ def test_resume_with_ray_after_the_driver_was_killed(env, workdir, cluster, loca
     manifest = json.loads((out / "manifest.json").read_text())
     assert len(manifest["sessions"]) == 3 and manifest["sessions"][-1]["ray"]["address"] == cluster.address
     rerun = [e["chunk"] for e in ledger(out) if e["session"] == 2]
-    assert sorted(rerun) == [4, 5]  # case 1's calibration trials 4 and 5, one per chunk
+    rerun_trials = sorted(pd.concat(pd.read_parquet(out / "chunks" / f"chunk_{c:05d}.parquet") for c in rerun).trial_id)
+    assert rerun_trials == [4, 5]  # case 1's calibration trials, one per chunk
     pd.testing.assert_frame_equal(table(out), expected, check_exact=True)
