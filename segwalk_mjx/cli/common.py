@@ -95,6 +95,25 @@ def add_runtime_args(p: argparse.ArgumentParser, *, resume: bool = False):
         )
 
 
+def add_ray_arg(p):
+    """``--ray [ADDRESS]`` on ``p`` (a parser or a mutually exclusive group)."""
+    p.add_argument(
+        "--ray",
+        nargs="?",
+        const="auto",
+        metavar="ADDRESS",
+        type=_ray_address,
+        help="run the chunks on a Ray cluster (ADDRESS, or 'auto' / none: Ray's usual rules, a local cluster "
+        "if none is found); see docs/CLUSTER.md",
+    )
+
+
+def _ray_address(text: str) -> str:
+    if not text.strip():
+        raise argparse.ArgumentTypeError("empty address; give HOST:PORT, ray://HOST:PORT or auto")
+    return text.strip()
+
+
 def runtime_options(args) -> dict:
     """The runtime settings given on the command line, as ``Runtime`` field -> value."""
     given = {}
