@@ -10,6 +10,7 @@ import argparse
 
 from segwalk_mjx.cli.common import (
     Command,
+    add_ray_arg,
     add_runtime_args,
     id_list,
     positive_int,
@@ -49,6 +50,7 @@ def _args_run(p):
     p.add_argument("--trials", type=positive_int, help="override trials per case")
     p.add_argument("--chunk-size", type=positive_int, help="override the chunk size")
     add_runtime_args(p)
+    add_ray_arg(p)
     p.add_argument("--nan-trials", type=id_list, default=[], help=argparse.SUPPRESS)  # testing hook
 
 
@@ -68,7 +70,7 @@ def cmd_run(args) -> int:
         sweep_text=Path(args.sweep).read_text(encoding="utf-8"),
         sweep_file=args.sweep,
         overrides=overrides,
-        runtime=Runtime(**runtime_options(args)),
+        runtime=Runtime(**runtime_options(args), ray=args.ray),
         argv=["segwalk", *args._argv],
         progress=not args.no_progress,
         nan_trial_ids=args.nan_trials,
@@ -82,6 +84,9 @@ def _args_resume(p):
     p.add_argument("dir", metavar="DIR")
     p.add_argument("--sweep", metavar="SWEEP.toml", help="check this sweep file against the stored sweep")
     add_runtime_args(p, resume=True)
+    where = p.add_mutually_exclusive_group()
+    add_ray_arg(where)  # default: as the run was started (the manifest's runtime.ray)
+    where.add_argument("--local", action="store_true", help="run in this process although the run used Ray")
 
 
 def cmd_resume(args) -> int:
@@ -93,6 +98,7 @@ def cmd_resume(args) -> int:
         runtime_overrides=runtime_options(args),  # the rest as the manifest recorded
         argv=["segwalk", *args._argv],
         progress=not args.no_progress,
+        use_ray=False if args.local else args.ray,
     )
     print_result(res)
     return 0

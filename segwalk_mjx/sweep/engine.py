@@ -28,6 +28,9 @@ Flow of :func:`run_sweep` (``segwalk run``) and :func:`resume_sweep` (``segwalk 
    holding a case's block, which wait for its Phaser).
 5. At the end ``trials.parquet`` (all rows sorted by trial_id) and the completed manifest.
 
+With ``Runtime.ray`` (``--ray``) steps 2-4 run on a Ray cluster's workers (``ray_backend``); this
+process still writes every file, in the same formats.
+
 Resume first checks every file it will rely on (:func:`check_results`: sizes and sha256 from
 the ledger, Phasers parsed) and simulates again the chunks of damaged ones, so a damaged
 directory never needs a human to delete files. A signal stops a run at any moment: the session
@@ -101,6 +104,7 @@ class Runtime:
     use_cache: bool = True
     deterministic_cpu: bool = True
     devices: str | None = None  # "all" or a count: whole chunks run on that many devices at once, one each
+    ray: str | None = None  # Ray cluster address ("auto": Ray's usual rules): chunks run there
 
 
 GPU_PLATFORMS = ("gpu", "cuda", "rocm")
@@ -237,6 +241,17 @@ def configure_runtime(rt: Runtime, log=None) -> dict:
     return info
 
 
+def _configure_session(runtime: Runtime, sweep: Sweep, log) -> dict:
+    """``configure_runtime`` here; with ``runtime.ray`` also connect to the cluster and start its
+    workers, whose runtime the manifest then records (they run the trials)."""
+    if runtime.ray is None:
+        return configure_runtime(runtime, log=log)
+    from segwalk_mjx.sweep import ray_backend
+
+    cluster = ray_backend.connect(runtime, sweep.n_chunks(), log)
+    return cluster.runtime_info(configure_runtime(ray_backend.driver_runtime(runtime), log=log))
+
+
 def get_simulator(cfg, batch_block: int | None = None):
     """The process-wide Simulator of ``cfg`` (compiled once per shape and sub-batch size)."""
     from segwalk_mjx.sim.rollout import Simulator
@@ -357,6 +372,23 @@ def _diff_resolved(a: dict, b: dict, prefix: str = "") -> list[str]:
     return out
 
 
+def fit_phaser_arrays(trial_obs: list[dict], order: int) -> tuple[dict, object]:
+    """(arrays to save, Phaser or None) of a case's calibration trials; a failed fit (too little
+    data, degenerate signals, ...) gives the failure marker ``{failed, error}`` and None."""
+    from segwalk_mjx.metrics.gait import fit_phaser_from_obs
+
+    try:
+        with warnings.catch_warnings():
+            # NumPy's on the NaN frames of diverged calibration trials, and Phaser.fit's notes on
+            # channels it switched off: the fit's outcome is in the Phaser file. Others pass.
+            warnings.simplefilter("ignore", RuntimeWarning)
+            phaser = fit_phaser_from_obs(trial_obs, order=order)
+        return phaser.to_dict(), phaser
+    except Exception as exc:
+        msg = f"{type(exc).__name__}: {exc}".splitlines()[0][:300]
+        return {"failed": np.array(True), "error": np.array(msg)}, None
+
+
 # ---------------------------------------------------------------------------------------------
 # The run.
 
@@ -428,27 +460,28 @@ class _Run:
         return True
 
     def fit_phaser(self, case_id: int, trial_obs: list[dict]):
-        from segwalk_mjx.metrics.gait import fit_phaser_from_obs
+        arrays, phaser = fit_phaser_arrays(trial_obs, self.sweep.metrics["phaser_order"])
+        self.save_phaser(case_id, arrays, phaser)
 
-        try:
-            with warnings.catch_warnings():
-                # NumPy's on the NaN frames of diverged calibration trials, and Phaser.fit's notes on
-                # channels it switched off: the fit's outcome is in the Phaser file. Others pass.
-                warnings.simplefilter("ignore", RuntimeWarning)
-                phaser = fit_phaser_from_obs(trial_obs, order=self.sweep.metrics["phaser_order"])
-            arrays = phaser.to_dict()
-            atomic_write_npz(self.store.phaser_path(case_id), arrays)
-            self.phasers[case_id] = phaser
-        except Exception as exc:  # too little data, degenerate signals, ...
-            msg = f"{type(exc).__name__}: {exc}".splitlines()[0][:300]
-            atomic_write_npz(self.store.phaser_path(case_id), {"failed": np.array(True), "error": np.array(msg)})
-            self.phasers[case_id] = None
-            self.failed_cases.add(case_id)
-            self.warn_once(
-                "phaser",
-                f"Phaser fit failed for {self.sweep.cases[case_id].describe()} ({msg}); phase metrics of "
-                "such cases are NaN (phase_ok = False). Reported once; see the manifest for the count.",
-            )
+    def save_phaser(self, case_id: int, arrays: dict, phaser=None):
+        """Write a fitted Phaser (or the failure marker) before any row uses it, then use it."""
+        atomic_write_npz(self.store.phaser_path(case_id), arrays)
+        self.use_phaser(case_id, arrays, phaser)
+
+    def use_phaser(self, case_id: int, arrays: dict, phaser=None):
+        """Use the Phaser ``arrays`` (``fit_phaser_arrays`` output) for this case's rows."""
+        from segwalk_mjx.metrics.phaser import Phaser
+
+        if not bool(arrays.get("failed", False)):
+            self.phasers[case_id] = phaser if phaser is not None else Phaser.from_dict(arrays)
+            return
+        self.phasers[case_id] = None
+        self.failed_cases.add(case_id)
+        self.warn_once(
+            "phaser",
+            f"Phaser fit failed for {self.sweep.cases[case_id].describe()} ({arrays['error']}); phase metrics of "
+            "such cases are NaN (phase_ok = False). Reported once; see the manifest for the count.",
+        )
 
     # ---- simulation --------------------------------------------------------------------------
     def simulate(self, sim, ids: np.ndarray) -> dict:
@@ -545,13 +578,14 @@ class _Run:
         table["metrics_ok"] = np.ones(len(chunk_ids), bool)
         return pd.DataFrame(table)
 
-    def write_timeseries(self, chunk_ids: np.ndarray, obs: dict):
+    def timeseries_arrays(self, chunk_ids: np.ndarray, obs: dict) -> dict[int, dict]:
+        """trial_id -> arrays of the kept time series among ``chunk_ids``."""
         sweep = self.sweep
         every = sweep.output["timeseries_every"]
         keep = sweep.output["timeseries_trials"]
-        records: dict[str, dict] = {}
+        series: dict[int, dict] = {}
         if keep <= 0:
-            return records
+            return series
         cases = sweep.case_of(chunk_ids)
         params = sweep.trial_params(chunk_ids)
         for i, tid in enumerate(chunk_ids):
@@ -576,15 +610,20 @@ class _Run:
                 else np.float64(np.nan),
                 **{f"param_{k}": np.float64(v[i]) for k, v in params.items()},
             )
-            path = self.store.timeseries_path(int(tid))
-            records[self.store.relative(path)] = atomic_write_npz(path, arrays)
-        return records
+            series[int(tid)] = arrays
+        return series
 
     def finish_chunk(self, chunk: Chunk, obs: dict, t0: float):
         frame = self.summarize(chunk.trial_ids, obs, chunk.chunk_id)
+        self.record_chunk(chunk, frame, self.timeseries_arrays(chunk.trial_ids, obs), t0)
+
+    def record_chunk(self, chunk: Chunk, frame, series: dict[int, dict], t0: float):
+        """Write a summarised chunk (rows, kept time series), then its ledger line."""
         store = self.store
         files = {store.relative(store.chunk_path(chunk.chunk_id)): store.write_chunk(chunk.chunk_id, frame)}
-        files.update(self.write_timeseries(chunk.trial_ids, obs))
+        for tid, arrays in series.items():
+            path = store.timeseries_path(tid)
+            files[store.relative(path)] = atomic_write_npz(path, arrays)
         # The Phasers its rows used: checked by parsing (a refit may rewrite them), not by checksum.
         for c in np.unique(self.sweep.case_of(chunk.trial_ids)):
             files[store.relative(store.phaser_path(int(c)))] = None
@@ -669,6 +708,12 @@ class _Run:
             raise RuntimeError(f"internal: chunks {[c.chunk_id for c, _, _ in buffer]} lack a Phaser")
 
     def calibrate_dedicated(self, sim, case_ids: list[int]):
+        for c, (arrays, phaser) in self.calibration_phasers(sim, case_ids).items():
+            self.save_phaser(c, arrays, phaser)
+
+    def calibration_phasers(self, sim, case_ids: list[int]) -> dict[int, tuple[dict, object]]:
+        """Simulate the calibration trials of ``case_ids`` in chunk-size batches and fit each
+        case's Phaser: case_id -> ``fit_phaser_arrays`` output."""
         sweep = self.sweep
         ids = np.concatenate([sweep.calibration_ids(sweep.cases[c]) for c in case_ids])
         got: dict[int, dict] = {}
@@ -677,9 +722,10 @@ class _Run:
             obs = self.simulate(sim, part)
             for i, tid in enumerate(part):
                 got[int(tid)] = self.trial_obs(obs, i)
-        for c in case_ids:
-            cal = sweep.calibration_ids(sweep.cases[c])
-            self.fit_phaser(c, [got[int(t)] for t in cal])
+        order = sweep.metrics["phaser_order"]
+        return {
+            c: fit_phaser_arrays([got[int(t)] for t in sweep.calibration_ids(sweep.cases[c])], order) for c in case_ids
+        }
 
     def run(self):
         from tqdm import tqdm
@@ -771,7 +817,10 @@ def _execute(sweep: Sweep, store: ResultsDir, manifest: dict, *, nan_trial_ids, 
     session["overlap"] = overlap
 
     with _recorded(session, store, manifest, t0):
-        run = _Run(
+        run_class = _Run
+        if session.get("ray"):
+            from segwalk_mjx.sweep.ray_backend import RayRun as run_class
+        run = run_class(
             sweep,
             store,
             manifest,
@@ -882,7 +931,7 @@ def run_sweep(
         return prepared
     store = prepared
     runtime = runtime or Runtime()
-    info = configure_runtime(runtime, log=log)  # before creating anything: a missing GPU leaves no trace
+    info = _configure_session(runtime, sweep, log)  # before creating anything: a missing GPU leaves no trace
     info["batch_block"] = batch_blocks(sweep, info.get("platform"))
     info["runtime_settings"] = runtime_record(runtime, info)
     store.create()
@@ -940,6 +989,8 @@ def start_results_dir(
         "testing": {"nan_trial_ids": sorted(int(i) for i in nan_trial_ids)},
         "sessions": [_new_session(argv, info)],
     }
+    if info.get("ray"):  # kept by resume
+        manifest["runtime"]["ray"] = info["ray"]["address"]
     manifest["results_depend_on"] = results_depend_on(info, manifest["versions"])
     if sweep_text is not None:
         # The text is kept in the manifest too, so a damaged copy can be restored by resume.
@@ -963,6 +1014,7 @@ def resume_sweep(
     argv=None,
     progress: bool = True,
     log=None,
+    use_ray: str | bool | None = None,
 ) -> dict:
     """Continue the run in ``out``; refuse if its sweep (stored copy, original file or
     ``sweep_file``) changed since the run started.
@@ -971,6 +1023,8 @@ def resume_sweep(
     kept (``recorded_runtime``: device, devices, cache, CPU math), with ``runtime_overrides``
     (``Runtime`` field -> value, e.g. the options given to ``segwalk resume``) applied on top.
     The sub-batch sizes are kept whenever the platform is the same.
+    ``use_ray``: a Ray cluster address for this session; None keeps the run's (the manifest's
+    ``runtime.ray``, absent for a local run); False runs in this process.
     """
     log = log or _stderr
     store = ResultsDir(out)
@@ -1051,8 +1105,14 @@ def resume_sweep(
             session["damaged"] = [f"{rel}: {why}" for rel, why in damaged.items()]
         store.write_manifest(manifest)
         with _recorded(session, store, manifest):  # JAX's start, and anything before _execute
-            info = configure_runtime(runtime, log=log)
+            address = (manifest.get("runtime") or {}).get("ray") if use_ray is None else (use_ray or None)
+            runtime = dataclasses.replace(runtime, ray=address)
+            if address and use_ray is None:
+                log(f"the run used Ray: resuming on --ray {address} (--local resumes in this process)")
+            info = _configure_session(runtime, sweep, log)
             info["runtime_settings"] = runtime_record(runtime, info)
+            if use_ray is not None:  # the latest explicit choice is what a later plain resume keeps
+                manifest.setdefault("runtime", {})["ray"] = address
             # Keep the sub-batch sizes the run started with, unless the platform changed.
             same_platform = (manifest.get("device") or {}).get("platform") == info.get("platform")
             kept = (manifest.get("runtime") or {}).get("batch_block") if same_platform else None
