@@ -5,6 +5,7 @@
     python scripts/cpu_reference_experiments.py roughness [--segments 3] [--trials 8]
     python scripts/cpu_reference_experiments.py stairs-levers [--segments 3] [--trials 4]
     python scripts/cpu_reference_experiments.py hill-turn [--segments 3] [--trials 4]
+    python scripts/cpu_reference_experiments.py traversals [--segments 8] [--trials 4]
 
 Both start every trial from the same random initial phases as the MJX engine
 (``Simulator.initial_states``) and step CPU MuJoCo with the plain-Python controller, which is the
@@ -173,15 +174,42 @@ def hill_turn(args):
         print(f"{name}: heading at 4 s / on the uphill, deg: {', '.join(rows)}")
 
 
+def traversals(args):
+    """Whole hill (45 s) and stairs (70 s) traversals with Table I, seed 5: fell? crossed?"""
+    from segwalk_mjx.metrics.body_frame import posture
+    from segwalk_mjx.terrain.generators import feature_end
+
+    for terrain, duration in (("hill", 45.0), ("stairs", 70.0)):
+        b = run_trials(
+            SimConfig(robot=RobotConfig(args.segments), duration=duration),
+            terrain,
+            args.trials,
+            ControllerParams(),
+            seed=5,
+        )
+        rows = []
+        for i in range(args.trials):
+            f = posture(b["seg_pos"][i], b["seg_zaxis"][i], b["ground_z"][i])
+            fell = bool(np.any((f["height"] < 0.05) | (np.abs(f["roll"]) > 1.0)))
+            x_end = float(b["seg_pos"][i, -1, :, 0].mean())
+            rows.append(
+                f"{'fell' if fell else 'up'} x_end {x_end:.2f} m{' crossed' if x_end > feature_end(terrain) else ''}"
+            )
+        print(f"{args.segments} segments, {terrain} ({duration:g} s): {'; '.join(rows)}")
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("experiment", choices=("head-delay", "iterations", "roughness", "stairs-levers", "hill-turn"))
+    p.add_argument(
+        "experiment", choices=("head-delay", "iterations", "roughness", "stairs-levers", "hill-turn", "traversals")
+    )
     p.add_argument("--segments", type=int, default=3)
     p.add_argument("--trials", type=int, default=8)
     args = p.parse_args()
     experiments = {"head-delay": head_delay, "iterations": iterations, "roughness": roughness}
     experiments["stairs-levers"] = stairs_levers
     experiments["hill-turn"] = hill_turn
+    experiments["traversals"] = traversals
     experiments[args.experiment](args)
 
 
