@@ -125,7 +125,7 @@ _SCHEMA: dict[str, dict[str, tuple[str, object]]] = {
     "terrain": {"kinds": ("str_list", ["flat"]), "duration_s": ("float_table", {}), "params": ("param_table", {})},
     "params": {name: ("param", getattr(ControllerParams(), name)) for name in PARAM_NAMES},
     "metrics": {
-        "calibration_trials": ("int", 8),
+        "calibration_trials": ("int", gait.DEFAULT_CALIBRATION_TRIALS),
         "phaser_order": ("int", DEFAULT_ORDER),
         "transient_s": ("float", gait.DEFAULT_TRANSIENT_S),
         "lock_threshold_rad": ("float", gait.DEFAULT_LOCK_THRESHOLD_RAD),
