@@ -171,9 +171,9 @@ def _damaged_for_report(store, manifest: dict) -> dict[str, str]:
     why = store.check_table(manifest, deep=True)
     if why is not None:
         damaged[store.relative(store.trials_path)] = why
-    for path in sorted(store.phasers_dir.glob("case_*.npz")):
-        rel = store.relative(path)
-        why = rel not in damaged and store.check_phaser(int(path.stem.split("_")[1]))
+    for case_id in store.phaser_case_ids():
+        rel = store.relative(store.phaser_path(case_id))
+        why = rel not in damaged and store.check_phaser(case_id)
         if why:
             damaged[rel] = why
     return damaged

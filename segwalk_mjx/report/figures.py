@@ -5,7 +5,8 @@ Every plotting function builds a :class:`matplotlib.figure.Figure` directly (no 
 global state, any backend) and returns it; :func:`save_figure` writes it as PNG and PDF. The
 functions take plain data: a trials table (``pandas.DataFrame`` with the columns of
 ``trials.parquet``) or :class:`TrialView` objects computed from saved time series with
-:func:`trial_view`. Loading a results directory and choosing trials is ``report.py``'s job.
+:func:`trial_view`. Loading a results directory is :mod:`.results`' job, choosing trials
+:mod:`.cases`'; the statistics the figures draw are in :mod:`.stats` (all importable from here).
 
 Conventions: terrains are ordered and coloured as in :data:`TERRAIN_ORDER` /
 :data:`TERRAIN_COLORS` (flat blue solid, rough red dashed, as in the paper); time in gait
@@ -16,25 +17,31 @@ periods is ``t / period`` with ``t`` counted from the trial's start; the phase e
 
 from __future__ import annotations
 
-import dataclasses
 import math
-import warnings
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
 from matplotlib.figure import Figure
 
-from segwalk_mjx.metrics.body_frame import body_frame, posture
-from segwalk_mjx.metrics.gait import (
-    DEFAULT_LOCK_THRESHOLD_RAD,
-    even_odd_phase_difference,
-    gait_period,
-    phase_error,
-    segment_signals,
+from segwalk_mjx.metrics.defaults import DEFAULT_LOCK_THRESHOLD_RAD
+from segwalk_mjx.report.stats import (  # noqa: F401  (re-exported: their old home)
+    BOOTSTRAP_MAX_SAMPLES,
+    CONTINUOUS_BINS,
+    DISCRETE_MAX_VALUES,
+    TERRAIN_ORDER,
+    Z_95,
+    _groups,
+    bootstrap_median_ci,
+    nanquantiles,
+    ordered_terrains,
+    parameter_bins,
+    parameter_trend,
+    success_mask,
+    wilson_interval,
 )
+from segwalk_mjx.report.trial_view import TrialView, error_band, trial_phases, trial_view  # noqa: F401
 
-TERRAIN_ORDER = ("floating", "flat", "rough", "hill", "stairs")
 TERRAIN_COLORS = {
     "floating": "tab:gray",
     "flat": "tab:blue",
@@ -44,229 +51,6 @@ TERRAIN_COLORS = {
 }
 TERRAIN_STYLES = {"floating": ":", "flat": "-", "rough": "--", "hill": "-.", "stairs": (0, (5, 1, 1, 1))}
 SEGMENT_MARKERS = ("o", "s", "^", "D", "v", "P", "X")
-Z_95 = 1.959963984540054  # two-sided 95% normal quantile
-
-
-# ----------------------------------------------------------------------------------------------
-# Statistics used by the figures and the report tables.
-
-
-def wilson_interval(successes: int, trials: int, z: float = Z_95) -> tuple[float, float]:
-    """Wilson score interval of a binomial proportion.
-
-    Args:
-        successes: number of successes k (0 <= k <= n).
-        trials: number of trials n.
-        z: normal quantile (1.96 for 95%).
-
-    Returns:
-        (low, high) in [0, 1]; (nan, nan) when ``trials == 0``.
-    """
-    n = int(trials)
-    if n <= 0:
-        return (math.nan, math.nan)
-    k = min(max(int(successes), 0), n)
-    p = k / n
-    denom = 1.0 + z * z / n
-    centre = (p + z * z / (2 * n)) / denom
-    half = z * math.sqrt(p * (1.0 - p) / n + z * z / (4.0 * n * n)) / denom
-    low = 0.0 if k == 0 else max(0.0, centre - half)
-    high = 1.0 if k == n else min(1.0, centre + half)
-    return (low, high)
-
-
-BOOTSTRAP_MAX_SAMPLES = 2000  # larger samples use the order-statistic interval (same answer, no resampling cost)
-
-
-def bootstrap_median_ci(
-    values: Iterable[float], n_boot: int = 1000, level: float = 0.95, seed: int = 0
-) -> tuple[float, float, float]:
-    """Median and percentile-bootstrap confidence interval of the median.
-
-    Non-finite values are dropped. Samples larger than :data:`BOOTSTRAP_MAX_SAMPLES` use the
-    distribution-free order-statistic interval (ranks ``n/2 -+ z sqrt(n)/2``), to which the
-    bootstrap interval converges, so large sweeps are not resampled.
-
-    Returns:
-        (median, low, high); all NaN for no finite value; low = high = median for one value.
-    """
-    x = np.asarray(list(values) if not isinstance(values, np.ndarray) else values, dtype=np.float64).ravel()
-    x = x[np.isfinite(x)]
-    if x.size == 0:
-        return (math.nan, math.nan, math.nan)
-    med = float(np.median(x))
-    if x.size == 1:
-        return (med, med, med)
-    if x.size > BOOTSTRAP_MAX_SAMPLES:
-        from statistics import NormalDist
-
-        z = NormalDist().inv_cdf(0.5 + level / 2.0)
-        xs = np.sort(x)
-        half = z * math.sqrt(x.size) / 2.0
-        lo = int(max(0, math.floor(x.size / 2.0 - half)))
-        hi = int(min(x.size - 1, math.ceil(x.size / 2.0 + half)))
-        return (med, float(xs[lo]), float(xs[hi]))
-    rng = np.random.default_rng(seed)
-    boots = np.median(rng.choice(x, size=(n_boot, x.size), replace=True), axis=1)
-    alpha = (1.0 - level) / 2.0
-    low, high = np.quantile(boots, [alpha, 1.0 - alpha])
-    return (med, float(low), float(high))
-
-
-def nanquantiles(stack: np.ndarray, qs: Sequence[float], axis: int = 0) -> np.ndarray:
-    """``np.nanquantile`` without the all-NaN warning (all-NaN slices give NaN)."""
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        return np.nanquantile(stack, qs, axis=axis)
-
-
-def success_mask(df) -> np.ndarray:
-    """Per-row success: phase-locked, did not fall, did not diverge, crossed the terrain's feature."""
-    if len(df) == 0:
-        return np.zeros(0, dtype=bool)
-    locked = np.isfinite(df["lock_time_periods"].to_numpy(dtype=np.float64))
-    fell = df["fell"].to_numpy(dtype=bool) if "fell" in df else np.zeros(len(df), bool)
-    div = df["diverged"].to_numpy(dtype=bool) if "diverged" in df else np.zeros(len(df), bool)
-    crossed = df["traversed"].to_numpy(dtype=bool) if "traversed" in df else np.ones(len(df), bool)
-    return locked & ~fell & ~div & crossed
-
-
-def ordered_terrains(names: Iterable[str]) -> list[str]:
-    """Distinct terrain names, in :data:`TERRAIN_ORDER` first, unknown ones after (sorted)."""
-    present = set(str(n) for n in names)
-    known = [t for t in TERRAIN_ORDER if t in present]
-    return known + sorted(present - set(known))
-
-
-# ----------------------------------------------------------------------------------------------
-# One trial's derived signals.
-
-
-@dataclasses.dataclass
-class TrialView:
-    """Derived signals of one saved trial, as plotted.
-
-    Attributes:
-        trial_id, case_id, n_segments, terrain: identity of the trial.
-        time: (T,) s from the trial's start.
-        origin: (T, 3) m, body-frame origin O_G (centroid of the segments).
-        foot_pos: (T, N, 2, 3) m, foot positions.
-        ground_z: (T,) m, terrain height under the centroid (NaN: no ground).
-        height, pitch, roll: (T,) body height (m), pitch and roll (rad) of O_G.
-        difference: (T,) rad, even/odd phase difference, or None without a Phaser.
-        error: (T,) rad, phase error from anti-phase, or None.
-        period: s, gait period (NaN when unknown).
-        diverged: whether the trial diverged (its data are frozen after that).
-    """
-
-    trial_id: int
-    case_id: int
-    n_segments: int
-    terrain: str
-    time: np.ndarray
-    origin: np.ndarray
-    foot_pos: np.ndarray
-    ground_z: np.ndarray
-    height: np.ndarray
-    pitch: np.ndarray
-    roll: np.ndarray
-    difference: np.ndarray | None
-    error: np.ndarray | None
-    period: float
-    diverged: bool
-
-    @property
-    def periods(self) -> np.ndarray:
-        """(T,) time in gait periods (NaN when the period is unknown)."""
-        if not np.isfinite(self.period) or self.period <= 0:
-            return np.full_like(self.time, np.nan)
-        return self.time / self.period
-
-
-def trial_phases(ts: Mapping, phaser) -> np.ndarray:
-    """(N, T) segment phases of one saved trial from a Phaser (numpy backend, float64)."""
-    signals = segment_signals(ts)  # (N, 7, T)
-    if not np.all(np.isfinite(signals)):
-        signals = np.where(np.isfinite(signals), signals, 0.0)
-    return phaser.phase_batch(signals, backend="numpy")
-
-
-def trial_view(ts: Mapping, phaser=None, period: float | None = None, transient_s: float = 2.0) -> TrialView:
-    """Derived signals of one saved trial (the observation dict of ``timeseries/trial_*.npz``).
-
-    Args:
-        ts: observation dict of one trial (``time`` (T,), ``seg_pos`` (T, N, 3), ...), with the
-            scalar identity fields ``trial_id``, ``case_id``, ``terrain`` where available.
-        phaser: Phaser of the trial's case, or None (no phase signals).
-        period: gait period (s); None or NaN: estimated from the phases after ``transient_s``.
-        transient_s: initial time (s) left out of the period estimate.
-    """
-    time = np.asarray(ts["time"], dtype=np.float64)
-    seg_pos = np.asarray(ts["seg_pos"], dtype=np.float64)
-    seg_zaxis = np.asarray(ts["seg_zaxis"], dtype=np.float64)
-    ground_z = np.broadcast_to(np.asarray(ts.get("ground_z", np.nan), dtype=np.float64), time.shape)
-    origin, _, _, _ = body_frame(seg_pos, seg_zaxis)
-    pose = posture(seg_pos, seg_zaxis, ground_z)
-    difference = error = None
-    per = math.nan if period is None else float(period)
-    if phaser is not None:
-        phases = trial_phases(ts, phaser)
-        difference = even_odd_phase_difference(phases)
-        error = phase_error(difference)
-        if not np.isfinite(per):
-            steady = time >= transient_s
-            if steady.sum() < 2:
-                steady = np.ones_like(time, dtype=bool)
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", RuntimeWarning)
-                per = float(np.nanmedian(gait_period(phases[:, steady], time[steady])))
-    flag = np.asarray(ts.get("diverged_series", ts.get("diverged", False)), dtype=bool)
-    return TrialView(
-        trial_id=int(np.asarray(ts.get("trial_id", -1))),
-        case_id=int(np.asarray(ts.get("case_id", -1))),
-        n_segments=int(seg_pos.shape[-2]),
-        terrain=str(np.asarray(ts.get("terrain", "?"))),
-        time=time,
-        origin=origin,
-        foot_pos=np.asarray(ts["foot_pos"], dtype=np.float64),
-        ground_z=np.array(ground_z),
-        height=pose["height"],
-        pitch=pose["pitch"],
-        roll=pose["roll"],
-        difference=difference,
-        error=error,
-        period=per,
-        diverged=bool(flag.any()),
-    )
-
-
-def error_band(
-    views: Sequence[TrialView], grid: np.ndarray | None = None, quantiles: Sequence[float] = (0.1, 0.5, 0.9)
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Quantiles of the phase error across trials on a common time-in-periods grid.
-
-    Each trial's error is interpolated linearly onto ``grid`` (periods) inside its own record
-    and NaN outside it.
-
-    Returns:
-        grid (G,), quantiles (len(quantiles), G), count (G,) of trials covering each point.
-    """
-    usable = [v for v in views if v.error is not None and np.isfinite(v.period) and v.period > 0]
-    if grid is None:
-        end = max((float(v.periods[-1]) for v in usable), default=0.0)
-        grid = np.linspace(0.0, end, max(2, int(math.ceil(end * 25)) + 1))
-    stack = np.full((len(usable), grid.size), np.nan)
-    for i, v in enumerate(usable):
-        x, y = v.periods, v.error
-        ok = np.isfinite(x) & np.isfinite(y)
-        if ok.sum() < 2:
-            continue
-        inside = (grid >= x[ok][0]) & (grid <= x[ok][-1])
-        stack[i, inside] = np.interp(grid[inside], x[ok], y[ok])
-    count = np.isfinite(stack).sum(axis=0)
-    if len(usable) == 0:
-        return grid, np.full((len(quantiles), grid.size), np.nan), count
-    return grid, nanquantiles(stack, quantiles, axis=0), count
 
 
 # ----------------------------------------------------------------------------------------------
@@ -469,17 +253,6 @@ def terrain_panels_figure(
 # Figure 3: distributions, success rates, parameter trends.
 
 
-def _groups(df) -> list[tuple[str, int]]:
-    """(terrain, n_segments) groups present, terrains in order, then segment counts."""
-    if len(df) == 0:
-        return []
-    out = []
-    for terrain in ordered_terrains(df["terrain"].unique()):
-        for n in sorted(int(x) for x in df.loc[df["terrain"] == terrain, "n_segments"].unique()):
-            out.append((terrain, n))
-    return out
-
-
 def _group_positions(groups: list[tuple[str, int]], counts: list[int]) -> tuple[np.ndarray, list[str], np.ndarray]:
     """x positions of the groups: terrains at integers, segment counts offset within."""
     terrains = ordered_terrains(t for t, _ in groups)
@@ -610,66 +383,6 @@ def success_figure(df) -> Figure:
     ax.legend(handles=handles, fontsize=7, loc="upper right", ncol=len(handles))
     fig.suptitle("Success rate with 95% Wilson intervals", fontsize=10)
     return fig
-
-
-DISCRETE_MAX_VALUES = 12  # a parameter with at most this many distinct values is treated as a grid axis
-CONTINUOUS_BINS = 8
-
-
-def parameter_bins(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Bin index per value and bin centres: distinct values for a grid axis (few values),
-    quantile bins for a continuous (uniformly drawn) parameter."""
-    values = np.asarray(values, dtype=np.float64)
-    distinct = np.unique(values[np.isfinite(values)])
-    if distinct.size <= DISCRETE_MAX_VALUES:
-        index = np.searchsorted(distinct, values)
-        return np.where(np.isfinite(values), index, -1), distinct
-    edges = np.unique(np.quantile(values[np.isfinite(values)], np.linspace(0, 1, CONTINUOUS_BINS + 1)))
-    index = np.clip(np.searchsorted(edges, values, side="right") - 1, 0, edges.size - 2)
-    centres = np.array([np.median(values[index == b]) if np.any(index == b) else np.nan for b in range(edges.size - 1)])
-    return np.where(np.isfinite(values), index, -1), centres
-
-
-def parameter_trend(df, parameter: str, column: str, seed: int = 0) -> list[dict]:
-    """Per parameter bin of one (terrain, n_segments) table: median and bootstrap 95% CI of
-    ``column`` over the bin's non-diverged trials, or, for ``column == 'success'``, the success
-    rate over all of the bin's trials and its Wilson interval. Bins come from all rows
-    (:func:`parameter_bins`), so every column shares them.
-
-    Returns:
-        one dict per non-empty bin: ``value`` (bin centre), ``n`` (trials in the bin),
-        ``finite`` (trials with a finite value), ``stat``, ``low``, ``high``.
-    """
-    if len(df) == 0:
-        return []
-    index, centres = parameter_bins(df[parameter].to_numpy(dtype=np.float64))
-    ok = success_mask(df)
-    alive = ~df["diverged"].to_numpy(dtype=bool)
-    values = None if column == "success" else df[column].to_numpy(dtype=np.float64)
-    rows = []
-    for b, centre in enumerate(centres):
-        sel = index == b
-        n = int(sel.sum())
-        if not n:
-            continue
-        if values is None:
-            k = int(ok[sel].sum())
-            low, high = wilson_interval(k, n)
-            rows.append({"value": float(centre), "n": n, "finite": n, "stat": k / n, "low": low, "high": high})
-        else:
-            x = values[sel & alive]
-            med, low, high = bootstrap_median_ci(x, seed=seed)
-            rows.append(
-                {
-                    "value": float(centre),
-                    "n": n,
-                    "finite": int(np.isfinite(x).sum()),
-                    "stat": med,
-                    "low": low,
-                    "high": high,
-                }
-            )
-    return rows
 
 
 PARAMETER_ROWS = (

@@ -4,7 +4,9 @@
 run, the chunk tables under ``DIR/chunks/``), the per-case Phasers under ``DIR/phasers/`` and the
 kept time series under ``DIR/timeseries/``, writes the figures of :mod:`.figures` as PNG and
 PDF under ``DIR/figures/`` and ``DIR/report.md`` embedding them, each with a caption and a table
-of the numbers behind it.
+of the numbers behind it. Loading is :mod:`.results`, the choice of cases and trials
+:mod:`.cases`, the number formatting and outcome table :mod:`.tables`; their public names are
+importable from here as before.
 
 Choices (documented in the report too):
 
@@ -28,383 +30,28 @@ Choices (documented in the report too):
 
 from __future__ import annotations
 
-import dataclasses
-import json
 import math
 import warnings
-import zipfile
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 
+from segwalk_mjx.metrics.defaults import METRIC_DEFAULTS  # noqa: F401  (re-exported: its old home)
 from segwalk_mjx.report import figures as F
+from segwalk_mjx.report.cases import (  # noqa: F401  (re-exported: their old home)
+    case_phaser,
+    case_views,
+    reference_cases,
+    representative_view,
+    varied_parameters,
+)
+from segwalk_mjx.report.results import Results, load_results  # noqa: F401
+from segwalk_mjx.report.tables import _fmt, _md_table, _median, _quantile_text, outcome_table
+from segwalk_mjx.sweep.store import FIGURES, REPORT
 
-FIGURES_DIR = "figures"
-REPORT_NAME = "report.md"
-METRIC_DEFAULTS = {
-    "calibration_trials": 8,
-    "phaser_order": 6,
-    "transient_s": 2.0,
-    "lock_threshold_rad": 0.3,
-    "hold_periods": 3.0,
-    "steady_periods": 3.0,
-}
+FIGURES_DIR = FIGURES
+REPORT_NAME = REPORT
 SYNC_TERRAINS = ("flat", "rough")  # Fig. 1 as in the paper; any terrain if neither is present
-
-
-def _param_names() -> tuple[str, ...]:
-    from segwalk_mjx.control.params import PARAM_NAMES
-
-    return tuple(PARAM_NAMES)
-
-
-def _param_defaults() -> dict[str, float]:
-    from segwalk_mjx.control.params import ControllerParams
-
-    return {k: float(v) for k, v in ControllerParams()._asdict().items()}
-
-
-# ----------------------------------------------------------------------------------------------
-# Loading.
-
-
-@dataclasses.dataclass
-class Results:
-    """A loaded results directory.
-
-    Attributes:
-        path: the directory.
-        manifest: parsed ``manifest.json`` ({} when missing).
-        trials: one row per finished trial (columns of ``trials.parquet``).
-        partial: True when ``trials.parquet`` is missing and the rows come from chunk tables.
-        notes: problems met while loading (shown in the report).
-    """
-
-    path: Path
-    manifest: dict
-    trials: pd.DataFrame
-    partial: bool = False
-    notes: list = dataclasses.field(default_factory=list)
-    _phasers: dict = dataclasses.field(default_factory=dict, repr=False)
-    _series: dict = dataclasses.field(default_factory=dict, repr=False)
-
-    @property
-    def metrics(self) -> dict:
-        resolved = (self.manifest.get("sweep") or {}).get("metrics") or {}
-        return {**METRIC_DEFAULTS, **{k: v for k, v in resolved.items() if v is not None}}
-
-    @property
-    def timeseries_every(self) -> int:
-        return int(((self.manifest.get("sweep") or {}).get("output") or {}).get("timeseries_every", 1) or 1)
-
-    def timeseries_ids(self) -> list[int]:
-        """Trial ids with a saved time series."""
-        folder = self.path / "timeseries"
-        ids = []
-        for p in sorted(folder.glob("trial_*.npz")) if folder.is_dir() else []:
-            try:
-                ids.append(int(p.stem.split("_", 1)[1]))
-            except ValueError:
-                continue
-        return ids
-
-    def load_timeseries(self, trial_id: int) -> dict | None:
-        """The saved observation dict of one trial (None when missing or unreadable)."""
-        if trial_id in self._series:
-            return self._series[trial_id]
-        path = self.path / "timeseries" / f"trial_{int(trial_id):06d}.npz"
-        out = None
-        try:
-            with np.load(path, allow_pickle=False) as z:
-                out = {k: z[k] for k in z.files}
-        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:  # damaged file
-            if path.exists():
-                self.notes.append(f"time series {path.name} unreadable ({type(exc).__name__})")
-        self._series[trial_id] = out
-        return out
-
-    def saved_phaser(self, case_id: int):
-        """(Phaser or None, reason) from ``phasers/case_XXXXXX.npz``."""
-        from segwalk_mjx.metrics.phaser import Phaser
-
-        path = self.path / "phasers" / f"case_{int(case_id):06d}.npz"
-        if not path.is_file():
-            return None, "no saved Phaser"
-        try:
-            with np.load(path, allow_pickle=False) as z:
-                data = {k: z[k] for k in z.files}
-        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:  # damaged file
-            return None, f"saved Phaser unreadable ({type(exc).__name__})"
-        if bool(np.asarray(data.get("failed", False))):
-            return None, f"Phaser fit failed in the sweep ({str(np.asarray(data.get('error', '')))[:120]})"
-        try:
-            return Phaser.from_dict(data), "saved Phaser"
-        except (KeyError, ValueError, TypeError) as exc:
-            return None, f"saved Phaser invalid ({type(exc).__name__})"
-
-    def case_rows(self, case_id: int) -> pd.DataFrame:
-        return self.trials[self.trials["case_id"] == case_id]
-
-
-def _empty_trials() -> pd.DataFrame:
-    columns = {
-        "trial_id": "int64",
-        "case_id": "int64",
-        "n_segments": "int64",
-        "terrain": "object",
-        "lock_time_periods": "float64",
-        "steady_error_mean_rad": "float64",
-        "speed_mps": "float64",
-        "period_s": "float64",
-        "fell": "bool",
-        "diverged": "bool",
-    }
-    return pd.DataFrame({k: pd.Series(dtype=v) for k, v in columns.items()})
-
-
-def _normalise_trials(df: pd.DataFrame) -> pd.DataFrame:
-    """Fill columns the report needs but an older or partial table may lack."""
-    df = df.copy()
-    defaults = {
-        "lock_time_periods": np.nan,
-        "steady_error_mean_rad": np.nan,
-        "speed_mps": np.nan,
-        "period_s": np.nan,
-        "fell": False,
-        "diverged": False,
-        "case_id": -1,
-        "n_segments": -1,
-        "terrain": "?",
-    }
-    for k, v in defaults.items():
-        if k not in df:
-            df[k] = v
-    df["fell"] = df["fell"].fillna(False).astype(bool)
-    df["diverged"] = df["diverged"].fillna(False).astype(bool)
-    df["terrain"] = df["terrain"].astype(str)
-    df["n_segments"] = df["n_segments"].astype(np.int64)
-    df["case_id"] = df["case_id"].astype(np.int64)
-    for k in ("lock_time_periods", "steady_error_mean_rad", "speed_mps", "period_s"):
-        df[k] = pd.to_numeric(df[k], errors="coerce").astype(np.float64)
-    if "trial_id" in df:
-        df = df.sort_values("trial_id", kind="stable").reset_index(drop=True)
-    return df
-
-
-def load_results(results_dir: str | Path) -> Results:
-    """Read a results directory (complete or not) for reporting."""
-    path = Path(results_dir)
-    if not path.is_dir() or not any((path / name).exists() for name in ("manifest.json", "trials.parquet", "chunks")):
-        from segwalk_mjx.errors import UserError
-
-        what = "is not a directory" if not path.is_dir() else "holds no manifest.json, trials.parquet or chunks/"
-        raise UserError(f"report: {path} {what}: not a segwalk results directory")
-    notes = []
-    try:
-        manifest = json.loads((path / "manifest.json").read_text())
-    except FileNotFoundError:
-        manifest = {}
-        notes.append("manifest.json missing")
-    except (OSError, ValueError) as exc:
-        manifest = {}
-        notes.append(f"manifest.json unreadable ({type(exc).__name__})")
-    partial = False
-    trials_path = path / "trials.parquet"
-    if trials_path.is_file():
-        try:
-            df = pd.read_parquet(trials_path)
-        except Exception as exc:  # damaged: name it (`segwalk resume` rebuilds it from the chunks)
-            from segwalk_mjx.errors import UserError
-
-            raise UserError(f"report: {trials_path} is damaged ({type(exc).__name__})") from None
-    else:
-        partial = True
-        chunks = sorted((path / "chunks").glob("chunk_*.parquet")) if (path / "chunks").is_dir() else []
-        frames = []
-        for p in chunks:
-            try:
-                frames.append(pd.read_parquet(p))
-            except Exception as exc:  # a torn file of an interrupted run
-                notes.append(f"{p.name} unreadable ({type(exc).__name__})")
-        df = pd.concat(frames, ignore_index=True) if frames else _empty_trials()
-        status = manifest.get("status", "unknown")
-        notes.append(f"trials.parquet missing (run {status}): {len(df)} rows from {len(frames)} chunk tables")
-    return Results(path=path, manifest=manifest, trials=_normalise_trials(df), partial=partial, notes=notes)
-
-
-# ----------------------------------------------------------------------------------------------
-# Cases, phasers, views.
-
-
-def varied_parameters(df: pd.DataFrame) -> list[str]:
-    """Controller parameters that take more than one value in the table (grid or random)."""
-    out = []
-    for name in _param_names():
-        if name in df:
-            values = pd.to_numeric(df[name], errors="coerce").to_numpy(dtype=np.float64)
-            if np.unique(values[np.isfinite(values)]).size > 1:
-                out.append(name)
-    return out
-
-
-def reference_cases(df: pd.DataFrame) -> dict[tuple[int, str], int]:
-    """``{(n_segments, terrain): case_id}`` of the case closest to the Table I defaults."""
-    defaults = _param_defaults()
-    params = [p for p in varied_parameters(df) if p in defaults]
-    out = {}
-    if len(df) == 0:
-        return out
-    spans = {}
-    for p in params:
-        values = df[p].to_numpy(dtype=np.float64)
-        span = np.nanmax(values) - np.nanmin(values)
-        spans[p] = span if span > 0 else 1.0
-    for (n, terrain), group in df.groupby(["n_segments", "terrain"], sort=False):
-        best, best_d = None, math.inf
-        for case_id, rows in group.groupby("case_id"):
-            d = sum(abs(float(rows[p].median()) - defaults[p]) / spans[p] for p in params)
-            if d < best_d - 1e-12:
-                best, best_d = int(case_id), d
-        if best is not None:
-            out[(int(n), str(terrain))] = best
-    return out
-
-
-def case_phaser(results: Results, case_id: int, series: list[dict] | None = None):
-    """(Phaser or None, how it was obtained) for a case; see the module docstring."""
-    if case_id in results._phasers:
-        return results._phasers[case_id]
-    phaser, reason = results.saved_phaser(case_id)
-    if phaser is None:
-        usable = [s for s in (series or []) if s is not None]
-        if usable:
-            from segwalk_mjx.metrics.gait import fit_phaser_from_obs
-
-            try:
-                with warnings.catch_warnings():
-                    warnings.simplefilter("ignore")
-                    phaser = fit_phaser_from_obs(usable, order=int(results.metrics["phaser_order"]))
-                reason = f"fitted on {len(usable)} saved time series ({reason})"
-            except Exception as exc:
-                reason = f"{reason}; fit on saved time series failed ({type(exc).__name__})"
-    results._phasers[case_id] = (phaser, reason)
-    return phaser, reason
-
-
-def case_views(results: Results, case_id: int) -> tuple[list[F.TrialView], dict]:
-    """TrialViews of the saved, non-diverged trials of a case, and counts for the captions."""
-    rows = results.case_rows(case_id).set_index("trial_id", drop=False) if len(results.trials) else None
-    ids = [t for t in results.timeseries_ids() if rows is not None and t in rows.index]
-    series = {t: results.load_timeseries(t) for t in ids}
-    series = {t: s for t, s in series.items() if s is not None}
-    diverged = {
-        t
-        for t, s in series.items()
-        if bool(rows.loc[t, "diverged"]) or bool(np.asarray(s.get("diverged_series", s.get("diverged", False))).any())
-    }
-    good = {t: s for t, s in series.items() if t not in diverged}
-    phaser, source = case_phaser(results, case_id, list(good.values())) if good else (None, "no usable time series")
-    transient = float(results.metrics["transient_s"])
-    views = []
-    for t, s in good.items():
-        try:
-            views.append(F.trial_view(s, phaser, period=float(rows.loc[t, "period_s"]), transient_s=transient))
-        except Exception as exc:  # a malformed file should not stop the report
-            results.notes.append(f"trial {t}: time series not usable ({type(exc).__name__}: {exc})"[:200])
-    info = {"saved": len(series), "diverged": len(diverged), "usable": len(views), "phase_source": source}
-    return views, info
-
-
-def representative_view(results: Results, views: list[F.TrialView]) -> F.TrialView | None:
-    """The representative trial of a case (see the module docstring)."""
-    if not views:
-        return None
-    rows = results.trials.set_index("trial_id", drop=False)
-    ok = F.success_mask(rows)
-    ok = pd.Series(ok, index=rows.index)
-    pools = (
-        [v for v in views if ok.get(v.trial_id, False)],
-        [v for v in views if not bool(rows.loc[v.trial_id, "fell"])],
-        views,
-    )
-    pool = next(p for p in pools if p)
-    speeds = np.array([float(rows.loc[v.trial_id, "speed_mps"]) for v in pool])
-    if not np.isfinite(speeds).any():
-        return pool[0]
-    target = np.nanmedian(speeds)
-    return pool[int(np.nanargmin(np.abs(speeds - target)))]
-
-
-# ----------------------------------------------------------------------------------------------
-# Tables.
-
-
-def _fmt(x, digits: int = 3) -> str:
-    try:
-        x = float(x)
-    except (TypeError, ValueError):
-        return str(x)
-    if not np.isfinite(x):
-        return "-"
-    return f"{x:.{digits}g}" if abs(x) < 1e4 else f"{x:.3e}"
-
-
-def _md_table(headers: list[str], rows: list[list]) -> str:
-    if not rows:
-        return "_(no rows)_\n"
-    lines = ["| " + " | ".join(headers) + " |", "|" + "|".join(" --- " for _ in headers) + "|"]
-    for r in rows:
-        lines.append("| " + " | ".join(str(c) for c in r) + " |")
-    return "\n".join(lines) + "\n"
-
-
-def _median(values) -> float:
-    x = np.asarray(values, dtype=np.float64)
-    x = x[np.isfinite(x)]
-    return float(np.median(x)) if x.size else math.nan
-
-
-def _quantile_text(values, digits: int = 3) -> str:
-    x = np.asarray(values, dtype=np.float64)
-    x = x[np.isfinite(x)]
-    if not x.size:
-        return "-"
-    q25, q50, q75 = np.quantile(x, [0.25, 0.5, 0.75])
-    return f"{_fmt(q50, digits)} [{_fmt(q25, digits)}, {_fmt(q75, digits)}]"
-
-
-def outcome_table(df: pd.DataFrame) -> pd.DataFrame:
-    """One row per (terrain, n_segments): counts, success rate with Wilson CI, medians."""
-    records = []
-    ok = F.success_mask(df)
-    for terrain, n in F._groups(df):
-        sel = ((df["terrain"] == terrain) & (df["n_segments"] == n)).to_numpy()
-        sub = df[sel]
-        alive = sub[~sub["diverged"]]
-        total = int(sel.sum())
-        k = int(ok[sel].sum())
-        low, high = F.wilson_interval(k, total)
-        records.append(
-            {
-                "terrain": terrain,
-                "n_segments": int(n),
-                "n": total,
-                "cases": int(sub["case_id"].nunique()),
-                "success": k,
-                "success_rate": k / total if total else math.nan,
-                "success_low": low,
-                "success_high": high,
-                "locked": int(np.isfinite(sub["lock_time_periods"].to_numpy(np.float64)).sum()),
-                "lock_median": _median(alive["lock_time_periods"]),
-                "steady_error_median": _median(alive["steady_error_mean_rad"]),
-                "speed_median": _median(alive["speed_mps"]),
-                "period_median": _median(alive["period_s"]),
-                "fell": int(sub["fell"].sum()),
-                "diverged": int(sub["diverged"].sum()),
-            }
-        )
-    return pd.DataFrame.from_records(records)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -808,7 +455,7 @@ def write_report(results_dir: str | Path) -> Path:
         Path of ``report.md``.
     """
     results = load_results(results_dir)
-    figdir = results.path / FIGURES_DIR
+    figdir = results.store.figures_dir
     figdir.mkdir(parents=True, exist_ok=True)
     refs = reference_cases(results.trials)
     with warnings.catch_warnings():
@@ -830,7 +477,7 @@ def write_report(results_dir: str | Path) -> Path:
         ref_text = ", ".join(f"{n} seg {t}: case {c}" for (n, t), c in sorted(refs.items()))
         methods += f" Reference cases: {ref_text}."
     text = "\n".join([_header(results), methods, "", *sections])  # header last: it lists the notes
-    out = results.path / REPORT_NAME
+    out = results.store.report_path
     tmp = out.with_name(f".{out.name}.tmp")
     tmp.write_text(text)
     tmp.replace(out)

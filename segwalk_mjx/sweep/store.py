@@ -9,7 +9,12 @@ Layout of ``DIR``::
     phasers/case_XXXXXX.npz       Phaser of one case, or a failure marker (atomic)
     timeseries/trial_XXXXXX.npz   kept time series of one trial (atomic)
     trials.parquet         all rows sorted by trial_id, written when every chunk is done
+    figures/, report.md    written by ``segwalk report``
     .lock                  flock held by the running process
+
+:class:`ResultsDir` is the one owner of these names and of the Phaser file format (``save_phaser``,
+``save_phaser_failure``, ``read_phaser``); the engine, ``segwalk report`` and the tools go
+through it.
 
 Every file is written to a temporary name in its own directory, flushed, fsync'ed and moved in
 place with ``os.replace``; the ledger line of a chunk is appended only after its files are in
@@ -43,6 +48,41 @@ MANIFEST = "manifest.json"
 LEDGER = "ledger.jsonl"
 SWEEP_COPY = "sweep.toml"
 TRIALS = "trials.parquet"
+CHUNKS = "chunks"
+PHASERS = "phasers"
+TIMESERIES = "timeseries"
+FIGURES = "figures"
+REPORT = "report.md"
+# The damage an npz read can show: a missing or truncated file, a torn zip, a bad array header.
+NPZ_READ_ERRORS = (OSError, ValueError, EOFError, zipfile.BadZipFile)
+
+
+def read_npz(path: Path) -> dict[str, np.ndarray]:
+    """Every array of an ``.npz`` file, read eagerly (no pickles); raises one of NPZ_READ_ERRORS."""
+    with np.load(path, allow_pickle=False) as z:
+        return {k: z[k] for k in z.files}
+
+
+def id_of(path: Path) -> int:
+    """The integer id in a ``chunk_XXXXX``, ``case_XXXXXX`` or ``trial_XXXXXX`` file name."""
+    return int(Path(path).stem.split("_", 1)[1])
+
+
+@dataclasses.dataclass(frozen=True)
+class SavedPhaser:
+    """What ``phasers/case_XXXXXX.npz`` of one case holds.
+
+    Attributes:
+        phaser: the Phaser, or None when ``status`` is not ``"ok"``.
+        status: ``"ok"``, ``"missing"``, ``"unreadable"`` (damaged file), ``"failed"`` (the
+            sweep's fit failed and saved a failure marker) or ``"invalid"`` (arrays that do not
+            make a Phaser).
+        reason: the status in words, for reports and warnings.
+    """
+
+    phaser: object
+    status: str
+    reason: str
 
 
 def _fsync_dir(path: Path):
@@ -179,9 +219,11 @@ class ResultsDir:
         self.ledger_path = self.path / LEDGER
         self.sweep_copy = self.path / SWEEP_COPY
         self.trials_path = self.path / TRIALS
-        self.chunks_dir = self.path / "chunks"
-        self.phasers_dir = self.path / "phasers"
-        self.timeseries_dir = self.path / "timeseries"
+        self.chunks_dir = self.path / CHUNKS
+        self.phasers_dir = self.path / PHASERS
+        self.timeseries_dir = self.path / TIMESERIES
+        self.figures_dir = self.path / FIGURES
+        self.report_path = self.path / REPORT
         self._lock_fd: int | None = None
 
     # ---- checks ------------------------------------------------------------------------------
@@ -219,7 +261,7 @@ class ResultsDir:
             return False
         for entry in self.path.iterdir():
             name = entry.name
-            if entry.is_dir() and name in ("chunks", "phasers", "timeseries") and not any(entry.iterdir()):
+            if entry.is_dir() and name in (CHUNKS, PHASERS, TIMESERIES) and not any(entry.iterdir()):
                 continue
             if entry.is_file() and (name in (SWEEP_COPY, ".lock") or ".tmp" in name or name.startswith(".write_probe")):
                 continue
@@ -341,8 +383,8 @@ class ResultsDir:
                 problem = check(rel, record)
                 if problem is None:
                     continue
-                if rel.startswith("phasers/"):
-                    out.phasers[int(Path(rel).stem.split("_")[1])] = problem
+                if rel.startswith(f"{PHASERS}/"):
+                    out.phasers[id_of(Path(rel))] = problem
                 else:
                     bad = bad or problem
             if expected is not None and not files:
@@ -364,13 +406,59 @@ class ResultsDir:
             from segwalk_mjx.metrics.phaser import Phaser
 
             try:
-                with np.load(path, allow_pickle=False) as z:
-                    data = {k: z[k] for k in z.files}
+                data = read_npz(path)
                 if not bool(data.get("failed", False)):
                     Phaser.from_dict(data)
             except Exception as exc:
                 return f"not a Phaser ({type(exc).__name__})"
         return problem
+
+    # ---- phasers -----------------------------------------------------------------------------
+    def save_phaser(self, case_id: int, phaser) -> dict:
+        """Write the Phaser of ``case_id``; returns its file record."""
+        return atomic_write_npz(self.phaser_path(case_id), phaser.to_dict())
+
+    def save_phaser_failure(self, case_id: int, message: str) -> dict:
+        """Write the marker of a failed Phaser fit (so resume and report know it failed)."""
+        return atomic_write_npz(self.phaser_path(case_id), {"failed": np.array(True), "error": np.array(message)})
+
+    def read_phaser(self, case_id: int) -> SavedPhaser:
+        """The saved Phaser of ``case_id``, or why there is none (see :class:`SavedPhaser`)."""
+        from segwalk_mjx.metrics.phaser import Phaser
+
+        path = self.phaser_path(case_id)
+        if not path.is_file():
+            return SavedPhaser(None, "missing", "no saved Phaser")
+        try:
+            data = read_npz(path)
+        except NPZ_READ_ERRORS as exc:
+            return SavedPhaser(None, "unreadable", f"saved Phaser unreadable ({type(exc).__name__})")
+        if bool(np.asarray(data.get("failed", False))):
+            error = str(np.asarray(data.get("error", "")))[:120]
+            return SavedPhaser(None, "failed", f"Phaser fit failed in the sweep ({error})")
+        try:
+            return SavedPhaser(Phaser.from_dict(data), "ok", "saved Phaser")
+        except (KeyError, ValueError, TypeError) as exc:
+            return SavedPhaser(None, "invalid", f"saved Phaser invalid ({type(exc).__name__})")
+
+    def phaser_case_ids(self) -> list[int]:
+        """Case ids with a Phaser file (sorted)."""
+        paths = self.phasers_dir.glob("case_*.npz") if self.phasers_dir.is_dir() else []
+        return sorted(_ids(paths))
+
+    # ---- time series -------------------------------------------------------------------------
+    def timeseries_ids(self) -> list[int]:
+        """Trial ids with a saved time series (sorted)."""
+        paths = self.timeseries_dir.glob("trial_*.npz") if self.timeseries_dir.is_dir() else []
+        return sorted(_ids(paths))
+
+    def read_timeseries(self, trial_id: int) -> dict[str, np.ndarray]:
+        """The saved observation dict of one trial; raises one of NPZ_READ_ERRORS."""
+        return read_npz(self.timeseries_path(trial_id))
+
+    def chunk_table_paths(self) -> list[Path]:
+        """The chunk tables present, in chunk order."""
+        return sorted(self.chunks_dir.glob("chunk_*.parquet")) if self.chunks_dir.is_dir() else []
 
     def check_table(self, manifest: dict, deep: bool = True) -> str | None:
         """Why ``trials.parquet`` of a complete run cannot be trusted (None: it checks out)."""
@@ -382,17 +470,28 @@ class ResultsDir:
 
     # ---- files -------------------------------------------------------------------------------
     def chunk_path(self, chunk_id: int) -> Path:
-        return self.chunks_dir / f"chunk_{chunk_id:05d}.parquet"
+        return self.chunks_dir / f"chunk_{int(chunk_id):05d}.parquet"
 
     def phaser_path(self, case_id: int) -> Path:
-        return self.phasers_dir / f"case_{case_id:06d}.npz"
+        return self.phasers_dir / f"case_{int(case_id):06d}.npz"
 
     def timeseries_path(self, trial_id: int) -> Path:
-        return self.timeseries_dir / f"trial_{trial_id:06d}.npz"
+        return self.timeseries_dir / f"trial_{int(trial_id):06d}.npz"
 
     def write_chunk(self, chunk_id: int, frame) -> dict:
         """Write a chunk's rows; returns the file record for its ledger line."""
         return atomic_write_parquet(self.chunk_path(chunk_id), frame)
+
+
+def _ids(paths) -> list[int]:
+    """Ids of the file names that carry one (stray names such as ``case_x.npz`` are skipped)."""
+    out = []
+    for path in paths:
+        try:
+            out.append(id_of(path))
+        except ValueError:
+            continue
+    return out
 
 
 def now_iso() -> str:
