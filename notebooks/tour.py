@@ -130,7 +130,7 @@ error = phase_error(difference)
 summary = summarize_batch(
     obs,
     phaser,
-    nominal_height=dims.unloaded_height(-0.8),
+    nominal_height=dims.unloaded_height(dims.NOMINAL_STANCE_ROLL),
     body_length=SEGMENTS * dims.SEGMENT_SPACING,
     transient_s=min(2.0, SECONDS / 3),
     phase_backend="numpy",

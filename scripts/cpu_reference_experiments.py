@@ -81,7 +81,10 @@ def iterations(args):
         if phaser is None:
             phaser = fit_phaser_from_obs([b], transient_s=2.0)
         s = summarize_batch(
-            b, phaser, nominal_height=dims.unloaded_height(-0.8), body_length=args.segments * dims.SEGMENT_SPACING
+            b,
+            phaser,
+            nominal_height=dims.unloaded_height(dims.NOMINAL_STANCE_ROLL),
+            body_length=args.segments * dims.SEGMENT_SPACING,
         )
 
         def med(k, s=s):
@@ -101,7 +104,10 @@ def roughness(args):
         if phaser is None:
             phaser = fit_phaser_from_obs([b], transient_s=2.0)
         s = summarize_batch(
-            b, phaser, nominal_height=dims.unloaded_height(-0.8), body_length=args.segments * dims.SEGMENT_SPACING
+            b,
+            phaser,
+            nominal_height=dims.unloaded_height(dims.NOMINAL_STANCE_ROLL),
+            body_length=args.segments * dims.SEGMENT_SPACING,
         )
         print(
             f"rough_z_scale {z:.2f} m: fell {int(s['fell'].sum())}/{args.trials}, locked "

@@ -9,7 +9,10 @@ from segwalk_mjx.model import dims
 def test_phase_error_decays_and_locks_on_flat_ground(flat_run):
     phaser = fit_phaser_from_obs([flat_run], transient_s=2.0)
     summary = summarize_batch(
-        flat_run, phaser, nominal_height=dims.unloaded_height(-0.8), body_length=3 * dims.SEGMENT_SPACING
+        flat_run,
+        phaser,
+        nominal_height=dims.unloaded_height(dims.NOMINAL_STANCE_ROLL),
+        body_length=3 * dims.SEGMENT_SPACING,
     )
     lock = summary["lock_time_periods"]
     print(

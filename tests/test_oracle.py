@@ -188,7 +188,11 @@ def test_gait_statistics_match(oracle):
     dt = oracle.cfg.dt
     mjx, cpu = _stat_obs(oracle.mjx, dt), _stat_obs(oracle.cpu, dt)
     phaser = fit_phaser_from_obs([mjx, cpu], transient_s=2.0)  # one estimator for both paths
-    kw = dict(nominal_height=dims.unloaded_height(-0.8), body_length=3 * dims.SEGMENT_SPACING, phase_backend="numpy")
+    kw = dict(
+        nominal_height=dims.unloaded_height(dims.NOMINAL_STANCE_ROLL),
+        body_length=3 * dims.SEGMENT_SPACING,
+        phase_backend="numpy",
+    )
     sm, sc = summarize_batch(mjx, phaser, **kw), summarize_batch(cpu, phaser, **kw)
     for k in ("speed_mps", "period_s", "lock_time_periods", "fell"):
         print(k, "mjx", np.round(sm[k].astype(float), 3), "cpu", np.round(sc[k].astype(float), 3))

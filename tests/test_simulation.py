@@ -34,7 +34,7 @@ def test_flat_ground_walks_forward_straight_in_anti_phase(flat_run):
     assert (np.abs(h[:, -1] - h[:, 0]) < HEADING_BOUND).all(), f"heading change {h[:, -1] - h[:, 0]}"
     assert not flat_run["diverged"].any()
     height = centroid[:, :, 2] - flat_run["ground_z"]
-    assert (height > 0.5 * dims.unloaded_height(-0.8)).all(), "fell"
+    assert (height > 0.5 * dims.unloaded_height(dims.NOMINAL_STANCE_ROLL)).all(), "fell"
     # adjacent segments end near anti-phase (alternating tripod): yaw angles anti-correlated
     corr = adjacent_yaw_correlation(flat_run)
     assert (corr < -0.8).all(), corr

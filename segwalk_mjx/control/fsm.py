@@ -15,10 +15,11 @@ import jax
 import jax.numpy as jnp
 
 from segwalk_mjx.control.params import ControllerParams
+from segwalk_mjx.model.dims import ROLL_CONTROL_RANGE
 
 SYNC, WAIT_RISE, SWING, WAIT_FALL = 0, 1, 2, 3
 STAND, RISE, READY, FALL = 0, 1, 2, 3
-ROLL_TARGET_LOW, ROLL_TARGET_HIGH = -1.0, 0.0  # rad
+ROLL_TARGET_LOW, ROLL_TARGET_HIGH = ROLL_CONTROL_RANGE  # rad
 
 
 class FSMState(NamedTuple):

@@ -14,6 +14,7 @@ import numpy as np
 
 from segwalk_mjx.errors import ParameterError  # re-exported: its old home
 from segwalk_mjx.model import dims
+from segwalk_mjx.terrain.kinds import ROUGH_Z_SCALE
 
 
 class ControllerParams(NamedTuple):
@@ -33,7 +34,7 @@ class ControllerParams(NamedTuple):
     fall_reach_tol: object = 0.05  # rad, FALL also ends when roll <= phi_down + this (reconstruction)
     head_sync_delay: object = 0.2  # s, the head (no one in front) leaves SYNC after this (reconstruction)
     # Per-trial terrain knob carried here so that sweeps treat it like any parameter.
-    rough_z_scale: object = 0.1  # m, peak-to-peak height of rough terrain (terrain.generators docstring)
+    rough_z_scale: object = ROUGH_Z_SCALE  # m, peak-to-peak height of rough terrain (terrain.generators docstring)
     rough_corr_length: object = (
         dims.SEGMENT_SPACING
     )  # m, rough terrain correlation length ("frequency ~ segment length")

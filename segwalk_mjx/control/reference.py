@@ -19,6 +19,7 @@ import dataclasses
 import math
 
 from segwalk_mjx.control.params import ControllerParams, delay_steps
+from segwalk_mjx.model.dims import ROLL_CONTROL_RANGE
 
 # Yaw phases; a yaw state is (phase, direction s in {+1, -1}). STROKE(s) = WAIT_RISE..WAIT_FALL.
 SYNC, WAIT_RISE, SWING, WAIT_FALL = "SYNC", "WAIT_RISE", "SWING", "WAIT_FALL"
@@ -28,7 +29,7 @@ STAND, RISE, READY, FALL = "STAND", "RISE", "READY", "FALL"
 LEG_STATES = (STAND, RISE, READY, FALL)
 # The leg lifted during STROKE(s): yaw clockwise (s = +1) swings the left foot forward.
 LIFTED_LEG = {+1: 0, -1: 1}  # s -> leg index (0 = left, 1 = right)
-ROLL_TARGET_RANGE = (-1.0, 0.0)  # rad, stance targets are clipped to it
+ROLL_TARGET_RANGE = ROLL_CONTROL_RANGE  # rad, stance targets are clipped to it
 
 
 @dataclasses.dataclass

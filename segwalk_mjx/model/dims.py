@@ -92,6 +92,9 @@ FLEX_ARMATURE = 1.0e-4  # kg m^2
 # Design criterion of the legs (paper): standing on 3 legs at roll 45 degrees, the body sinks
 # 10% of its unloaded height.
 DESIGN_ROLL = -math.pi / 4  # rad
+# Stance roll whose unloaded height is the nominal standing height of the fall test (and of the
+# tests' "did not fall" checks).
+NOMINAL_STANCE_ROLL = -0.8  # rad
 DESIGN_SAG_FRACTION = 0.10
 DESIGN_SEGMENTS = 3  # the criterion is stated for the hexapod
 

@@ -85,7 +85,7 @@ from segwalk_mjx.sweep.store import (
 
 DEFAULT_CACHE_DIR = "~/.cache/segwalk_mjx/jax"
 CPU_DETERMINISM_FLAG = "--xla_cpu_max_isa=AVX"
-NOMINAL_ROLL = -0.8  # rad, stance roll of the nominal standing height used by the fall test
+NOMINAL_ROLL = dims.NOMINAL_STANCE_ROLL  # rad, stance roll of the nominal standing height used by the fall test
 
 _SIMULATORS: dict = {}
 

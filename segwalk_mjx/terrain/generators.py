@@ -48,6 +48,7 @@ from segwalk_mjx.terrain.kinds import (  # noqa: F401  (defined there, free of J
     HILL_MAX_SLOPE_DEG,
     HILL_START,
     ROUGH,
+    ROUGH_Z_SCALE,
     STAIR_COUNT,
     STAIR_LENGTH,
     STAIR_START,
@@ -58,7 +59,6 @@ from segwalk_mjx.terrain.kinds import (  # noqa: F401  (defined there, free of J
     feature_end,
 )
 
-ROUGH_Z_SCALE = 0.1  # m, peak-to-peak height of rough terrain (see module docstring)
 PAPER_LITERAL_ROUGH_Z_SCALE = 0.3  # m, the paper's z-scale read literally
 ROUGH_CORR_LENGTH = SEGMENT_SPACING  # m, GP correlation length ("frequency ~ segment length")
 

@@ -15,6 +15,8 @@ FLOATING, FLAT, ROUGH, HILL, STAIRS = 0, 1, 2, 3, 4
 TERRAIN_NAMES = ("floating", "flat", "rough", "hill", "stairs")
 TERRAIN_CODES = {name: code for code, name in enumerate(TERRAIN_NAMES)}
 
+ROUGH_Z_SCALE = 0.1  # m, default peak-to-peak height of rough terrain (see terrain.generators)
+
 HILL_MAX_SLOPE_DEG = 13.3  # degrees (paper)
 HILL_LENGTH = 2.4  # m, foot to foot: a 0.14 m hill, about 1.3 robot heights (reconstruction)
 HILL_START = 0.5  # m, earliest hill foot: just ahead of the head's feet (head starts at x = 0.3)
