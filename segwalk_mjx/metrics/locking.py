@@ -78,7 +78,7 @@ def segment_signals(obs: dict) -> np.ndarray:
     forward (x) and up (z) axes, so walking drift and heading changes do not enter.
 
     Args:
-        obs: observation dict (see module docstring); uses ``seg_pos`` (..., T, N, 3),
+        obs: observation dict (see :mod:`.gait`); uses ``seg_pos`` (..., T, N, 3),
             ``seg_zaxis`` (..., T, N, 3), ``foot_pos`` (..., T, N, 2, 3) m, ``yaw`` (..., T, N)
             rad and ``roll`` (..., T, N, 2) rad.
 

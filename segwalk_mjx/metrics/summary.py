@@ -103,7 +103,7 @@ def summarize_batch(
 
     Args:
         obs: observation dict with a leading batch axis B on every array (``time`` may be (T,)
-            or (B, T) with identical rows); see the module docstring. N >= 2.
+            or (B, T) with identical rows); see :mod:`.gait`. N >= 2.
         phaser: Phaser trained on :func:`segment_signals` at the same sampling rate (e.g. by
             :func:`fit_phaser_from_obs`).
         nominal_height: standing height of the body origin above ground (m), for the fall test.
@@ -275,7 +275,7 @@ def summarize_trial(
     """Gait statistics of one trial as a flat record.
 
     Args:
-        obs: observation dict of one trial (no batch axis); see the module docstring.
+        obs: observation dict of one trial (no batch axis); see :mod:`.gait`.
         phaser: Phaser trained on :func:`segment_signals` at the same sampling rate.
         nominal_height: standing height of the body origin above ground (m).
         body_length: body length (m).
