@@ -9,15 +9,18 @@ Layout of ``DIR``::
     phasers/case_XXXXXX.npz       Phaser of one case, or a failure marker (atomic)
     timeseries/trial_XXXXXX.npz   kept time series of one trial (atomic)
     trials.parquet         all rows sorted by trial_id, written when every chunk is done
+    figures/, report.md    written by ``segwalk report``
     .lock                  flock held by the running process
 
-Every file is written to a temporary name in its own directory, flushed, fsync'ed and moved in
-place with ``os.replace``; the ledger line of a chunk is appended only after its files are in
-place, and records their sizes and sha256 (``files``); ``results.table`` in the manifest does
-the same for ``trials.parquet``. A kill at any moment therefore loses at most the chunk in
-flight, and a file damaged later (truncated, overwritten, torn by a full disk) is found by the
-checks of :meth:`ResultsDir.check_done`: a chunk counts as done only when its ledger line, its
-table, its time series and the Phasers of its cases all check out.
+:class:`ResultsDir` is the one owner of these names and of the Phaser file format (``save_phaser``,
+``save_phaser_failure``, ``read_phaser``); ``segwalk report`` and the tools go through it, the
+engine takes its paths from it. (The engine's ``load_phaser`` / ``fit_phaser`` still read and
+write the Phaser npz themselves; they are to call ``read_phaser`` / ``save_phaser`` /
+``save_phaser_failure`` when ``sweep/engine.py`` is split.)
+
+The files are written and checked by :mod:`.files` (atomic writes, sizes and sha256 recorded):
+a kill at any moment loses at most the chunk in flight, and a file damaged later is found by
+:meth:`ResultsDir.check_done`.
 """
 
 from __future__ import annotations
@@ -26,138 +29,58 @@ import contextlib
 import dataclasses
 import errno
 import fcntl
-import hashlib
-import io
 import json
 import os
-import threading
 import time
-import zipfile
 from pathlib import Path
 
 import numpy as np
 
 from segwalk_mjx.errors import UserError
+from segwalk_mjx.sweep.files import (  # noqa: F401  (re-exported: their old home)
+    NPZ_READ_ERRORS,
+    _json_default,
+    atomic_write,
+    atomic_write_bytes,
+    atomic_write_json,
+    atomic_write_npz,
+    atomic_write_parquet,
+    check_file,
+    file_record,
+    read_npz,
+)
 
 MANIFEST = "manifest.json"
 LEDGER = "ledger.jsonl"
 SWEEP_COPY = "sweep.toml"
 TRIALS = "trials.parquet"
+CHUNKS = "chunks"
+PHASERS = "phasers"
+TIMESERIES = "timeseries"
+FIGURES = "figures"
+REPORT = "report.md"
 
 
-def _fsync_dir(path: Path):
-    with contextlib.suppress(OSError):
-        fd = os.open(path, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
+def id_of(path: Path) -> int:
+    """The integer id in a ``chunk_XXXXX``, ``case_XXXXXX`` or ``trial_XXXXXX`` file name."""
+    return int(Path(path).stem.split("_", 1)[1])
 
 
-def atomic_write(path: Path, write) -> None:
-    """Write ``path`` atomically: ``write(fileobj)`` fills a temporary file in the same directory."""
-    path = Path(path)
-    # Per thread: the signal watcher may record a stop while the main thread writes the manifest.
-    tmp = path.parent / f".{path.name}.tmp{os.getpid()}.{threading.get_ident()}"
-    try:
-        with open(tmp, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            tmp.unlink()
-        raise
-    _fsync_dir(path.parent)
+@dataclasses.dataclass(frozen=True)
+class SavedPhaser:
+    """What ``phasers/case_XXXXXX.npz`` of one case holds.
 
-
-def file_record(data: bytes) -> dict:
-    """What a later check compares a file with: its size and sha256."""
-    return {"bytes": len(data), "sha256": hashlib.sha256(data).hexdigest()}
-
-
-def atomic_write_bytes(path: Path, data: bytes) -> dict:
-    """Write ``data`` atomically; returns its :func:`file_record`."""
-    atomic_write(path, lambda f: f.write(data))
-    return file_record(data)
-
-
-def atomic_write_json(path: Path, obj) -> dict:
-    return atomic_write_bytes(path, (json.dumps(obj, indent=2, sort_keys=False, default=_json_default) + "\n").encode())
-
-
-def atomic_write_npz(path: Path, arrays: dict) -> dict:
-    buf = io.BytesIO()
-    np.savez(buf, **arrays)
-    return atomic_write_bytes(path, buf.getvalue())
-
-
-def atomic_write_parquet(path: Path, frame) -> dict:
-    buf = io.BytesIO()
-    frame.to_parquet(buf, index=False)
-    return atomic_write_bytes(path, buf.getvalue())
-
-
-# ---- checks of files read back ---------------------------------------------------------------
-def check_file(path: Path, record: dict | None = None, *, deep: bool = True, rows: int | None = None) -> str | None:
-    """Why ``path`` cannot be trusted, or None when it checks out.
-
-    With a ``record`` (from the ledger or manifest) the size is compared, and with ``deep`` the
-    sha256 too. Without one (results of an older version) the file is parsed: a parquet table's
-    footer (``deep``: every column) and row count ``rows``, an npz's zip directory (``deep``: every
-    array, which checks the zip CRCs).
+    Attributes:
+        phaser: the Phaser, or None when ``status`` is not ``"ok"``.
+        status: ``"ok"``, ``"missing"``, ``"unreadable"`` (damaged file), ``"failed"`` (the
+            sweep's fit failed and saved a failure marker) or ``"invalid"`` (arrays that do not
+            make a Phaser).
+        reason: the status in words, for reports and warnings.
     """
-    path = Path(path)
-    try:
-        size = path.stat().st_size
-    except FileNotFoundError:
-        return "missing"
-    except OSError as exc:
-        return f"unreadable ({exc.strerror or exc})"
-    if record is not None:
-        want = int(record.get("bytes", -1))
-        if size != want:
-            return f"truncated ({size} of {want} bytes)" if size < want else f"{size} bytes, expected {want}"
-        if deep and record.get("sha256"):
-            try:
-                digest = hashlib.sha256(path.read_bytes()).hexdigest()
-            except OSError as exc:
-                return f"unreadable ({exc.strerror or exc})"
-            if digest != record["sha256"]:
-                return "contents changed since written (sha256 mismatch)"
-        return None
-    try:
-        if path.suffix == ".parquet":
-            import pyarrow.parquet as pq
 
-            n = pq.read_table(path).num_rows if deep else pq.read_metadata(path).num_rows
-            if rows is not None and n != rows:
-                return f"{n} rows, expected {rows}"
-        elif path.suffix == ".npz":
-            with zipfile.ZipFile(path) as z:
-                if deep and z.testzip() is not None:
-                    return "corrupt (zip CRC mismatch)"
-            if deep:
-                with np.load(path, allow_pickle=False) as z:
-                    for k in z.files:
-                        z[k]
-        elif path.suffix == ".json":
-            json.loads(path.read_text())
-    except Exception as exc:  # any parse failure means the file is damaged
-        first = str(exc).splitlines()[0][:120] if str(exc) else ""
-        return f"unreadable ({type(exc).__name__}{': ' + first if first else ''})"
-    return None
-
-
-def _json_default(o):
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, Path):
-        return str(o)
-    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+    phaser: object
+    status: str
+    reason: str
 
 
 @dataclasses.dataclass
@@ -179,9 +102,11 @@ class ResultsDir:
         self.ledger_path = self.path / LEDGER
         self.sweep_copy = self.path / SWEEP_COPY
         self.trials_path = self.path / TRIALS
-        self.chunks_dir = self.path / "chunks"
-        self.phasers_dir = self.path / "phasers"
-        self.timeseries_dir = self.path / "timeseries"
+        self.chunks_dir = self.path / CHUNKS
+        self.phasers_dir = self.path / PHASERS
+        self.timeseries_dir = self.path / TIMESERIES
+        self.figures_dir = self.path / FIGURES
+        self.report_path = self.path / REPORT
         self._lock_fd: int | None = None
 
     # ---- checks ------------------------------------------------------------------------------
@@ -219,7 +144,7 @@ class ResultsDir:
             return False
         for entry in self.path.iterdir():
             name = entry.name
-            if entry.is_dir() and name in ("chunks", "phasers", "timeseries") and not any(entry.iterdir()):
+            if entry.is_dir() and name in (CHUNKS, PHASERS, TIMESERIES) and not any(entry.iterdir()):
                 continue
             if entry.is_file() and (name in (SWEEP_COPY, ".lock") or ".tmp" in name or name.startswith(".write_probe")):
                 continue
@@ -341,8 +266,8 @@ class ResultsDir:
                 problem = check(rel, record)
                 if problem is None:
                     continue
-                if rel.startswith("phasers/"):
-                    out.phasers[int(Path(rel).stem.split("_")[1])] = problem
+                if rel.startswith(f"{PHASERS}/"):
+                    out.phasers[id_of(Path(rel))] = problem
                 else:
                     bad = bad or problem
             if expected is not None and not files:
@@ -364,13 +289,59 @@ class ResultsDir:
             from segwalk_mjx.metrics.phaser import Phaser
 
             try:
-                with np.load(path, allow_pickle=False) as z:
-                    data = {k: z[k] for k in z.files}
+                data = read_npz(path)
                 if not bool(data.get("failed", False)):
                     Phaser.from_dict(data)
             except Exception as exc:
                 return f"not a Phaser ({type(exc).__name__})"
         return problem
+
+    # ---- phasers -----------------------------------------------------------------------------
+    def save_phaser(self, case_id: int, phaser) -> dict:
+        """Write the Phaser of ``case_id``; returns its file record."""
+        return atomic_write_npz(self.phaser_path(case_id), phaser.to_dict())
+
+    def save_phaser_failure(self, case_id: int, message: str) -> dict:
+        """Write the marker of a failed Phaser fit (so resume and report know it failed)."""
+        return atomic_write_npz(self.phaser_path(case_id), {"failed": np.array(True), "error": np.array(message)})
+
+    def read_phaser(self, case_id: int) -> SavedPhaser:
+        """The saved Phaser of ``case_id``, or why there is none (see :class:`SavedPhaser`)."""
+        from segwalk_mjx.metrics.phaser import Phaser
+
+        path = self.phaser_path(case_id)
+        if not path.is_file():
+            return SavedPhaser(None, "missing", "no saved Phaser")
+        try:
+            data = read_npz(path)
+        except NPZ_READ_ERRORS as exc:
+            return SavedPhaser(None, "unreadable", f"saved Phaser unreadable ({type(exc).__name__})")
+        if bool(np.asarray(data.get("failed", False))):
+            error = str(np.asarray(data.get("error", "")))[:120]
+            return SavedPhaser(None, "failed", f"Phaser fit failed in the sweep ({error})")
+        try:
+            return SavedPhaser(Phaser.from_dict(data), "ok", "saved Phaser")
+        except (KeyError, ValueError, TypeError) as exc:
+            return SavedPhaser(None, "invalid", f"saved Phaser invalid ({type(exc).__name__})")
+
+    def phaser_case_ids(self) -> list[int]:
+        """Case ids with a Phaser file (sorted)."""
+        paths = self.phasers_dir.glob("case_*.npz") if self.phasers_dir.is_dir() else []
+        return sorted(_ids(paths))
+
+    # ---- time series -------------------------------------------------------------------------
+    def timeseries_ids(self) -> list[int]:
+        """Trial ids with a saved time series (sorted)."""
+        paths = self.timeseries_dir.glob("trial_*.npz") if self.timeseries_dir.is_dir() else []
+        return sorted(_ids(paths))
+
+    def read_timeseries(self, trial_id: int) -> dict[str, np.ndarray]:
+        """The saved observation dict of one trial; raises one of NPZ_READ_ERRORS."""
+        return read_npz(self.timeseries_path(trial_id))
+
+    def chunk_table_paths(self) -> list[Path]:
+        """The chunk tables present, in chunk order."""
+        return sorted(self.chunks_dir.glob("chunk_*.parquet")) if self.chunks_dir.is_dir() else []
 
     def check_table(self, manifest: dict, deep: bool = True) -> str | None:
         """Why ``trials.parquet`` of a complete run cannot be trusted (None: it checks out)."""
@@ -382,17 +353,28 @@ class ResultsDir:
 
     # ---- files -------------------------------------------------------------------------------
     def chunk_path(self, chunk_id: int) -> Path:
-        return self.chunks_dir / f"chunk_{chunk_id:05d}.parquet"
+        return self.chunks_dir / f"chunk_{int(chunk_id):05d}.parquet"
 
     def phaser_path(self, case_id: int) -> Path:
-        return self.phasers_dir / f"case_{case_id:06d}.npz"
+        return self.phasers_dir / f"case_{int(case_id):06d}.npz"
 
     def timeseries_path(self, trial_id: int) -> Path:
-        return self.timeseries_dir / f"trial_{trial_id:06d}.npz"
+        return self.timeseries_dir / f"trial_{int(trial_id):06d}.npz"
 
     def write_chunk(self, chunk_id: int, frame) -> dict:
         """Write a chunk's rows; returns the file record for its ledger line."""
         return atomic_write_parquet(self.chunk_path(chunk_id), frame)
+
+
+def _ids(paths) -> list[int]:
+    """Ids of the file names that carry one (stray names such as ``case_x.npz`` are skipped)."""
+    out = []
+    for path in paths:
+        try:
+            out.append(id_of(path))
+        except ValueError:
+            continue
+    return out
 
 
 def now_iso() -> str:
