@@ -112,15 +112,13 @@ def roughness(args):
 
 def stairs_levers(args):
     """Hexapod on the stairs (25 s, seed 1) under the levers quoted in docs/results/README.md."""
-    import dataclasses
-
     from segwalk_mjx.metrics.body_frame import posture
 
     base = RobotConfig(args.segments)
     variants = [
         ("Table I", base, ControllerParams()),
         ("T_rise = T_fall = 0.3 s", base, ControllerParams(t_rise=0.3, t_fall=0.3)),
-        ("backbone 2.4 N m/rad", dataclasses.replace(base, backbone_stiffness=2.4), ControllerParams()),
+        ("backbone 2.4 N m/rad", base, ControllerParams(backbone_stiffness=2.4)),
         ("delta_phi = 0.2 rad", base, ControllerParams(delta_phi=0.2)),
         ("hip half-width 0.0402 m", base, ControllerParams()),
     ]
@@ -146,15 +144,13 @@ def hill_turn(args):
     Prints per trial the heading (deg, 2 s mean) on the level run-up (at 4 s) and on the uphill
     (when the centroid first passes x = 1.0 m, where the slope is steepest), and whether it fell.
     """
-    import dataclasses
-
     from segwalk_mjx.metrics.body_frame import posture
 
     base = RobotConfig(args.segments)
     variants = [
-        ("friction 0.8", dataclasses.replace(base, physics=PhysicsConfig(friction=0.8)), ControllerParams()),
+        ("friction 0.8", base, ControllerParams(foot_friction=0.8)),
         ("friction 1.0 (ours)", base, ControllerParams()),
-        ("friction 1.5", dataclasses.replace(base, physics=PhysicsConfig(friction=1.5)), ControllerParams()),
+        ("friction 1.5", base, ControllerParams(foot_friction=1.5)),
         ("T_rise = T_fall = 0.3 s", base, ControllerParams(t_rise=0.3, t_fall=0.3)),
     ]
     for name, robot, params in variants:

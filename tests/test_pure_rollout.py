@@ -29,7 +29,7 @@ def test_caller_jitted_rollout_matches_the_simulator():
     nan_mask = np.array([False, False, True])
 
     heights = terrain_batch(cfg.robot.grid, keys, codes, params.rough_z_scale, params.rough_corr_length)
-    batched = batch_model(model, cfg.robot.grid, heights, codes)
+    batched = batch_model(model, cfg, heights, codes, params)
     axes = batched_axes(model)
     assert axes.hfield_data == 0 and axes.opt.gravity == 0 and axes.body_mass is None
     assert batched.hfield_data.shape[0] == 3 and batched.body_mass.shape == model.body_mass.shape

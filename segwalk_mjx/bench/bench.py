@@ -99,7 +99,7 @@ def bench_bare_mjx(robot: RobotConfig, terrain: str, batch: int, s: BenchSetting
     params = ControllerParams(*[jnp.full(batch, v, jnp.float32) for v in ControllerParams()])
     st0 = sim.initial_states(keys, params, codes)
     heights = sim.terrain(keys, codes)
-    mb = batch_model(sim.mx, sim.cfg.robot.grid, heights, codes)
+    mb = batch_model(sim.mx, sim.cfg, heights, codes, params)
     axes = batched_axes(sim.mx)
     n_steps = sim.cfg.n_steps
     phase = jnp.linspace(0, 2 * np.pi, sim.mj_model.nu)

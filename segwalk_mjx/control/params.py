@@ -1,4 +1,5 @@
-"""Per-trial parameters (paper Table I, motor and reconstruction knobs, rough-terrain height) and ranges.
+"""Per-trial parameters (paper Table I, motor and reconstruction knobs, rough-terrain height,
+physical parameters of the robot) and ranges.
 
 ``ControllerParams`` is a pytree of arrays: every field may be a scalar (one setting) or carry a
 leading trial axis (a sweep), and changing values never recompiles. ``validate`` enforces the
@@ -37,6 +38,16 @@ class ControllerParams(NamedTuple):
     rough_corr_length: object = (
         dims.SEGMENT_SPACING
     )  # m, rough terrain correlation length ("frequency ~ segment length")
+    # Physical parameters, written per trial into the batched mjx.Model (sim/physical.py); the
+    # defaults are what model/builder.py bakes into RobotConfig(), so a sweep that names none
+    # of them simulates the robot it always did (docs/MODEL.md, "Per-trial physical parameters").
+    foot_friction: object = 1.0  # -, sliding friction of every terrain contact (PhysicsConfig.friction)
+    servo_kp: object = dims.DEFAULT_KP  # N m/rad, servo position gain (all 3N servos)
+    servo_kv: object = dims.DEFAULT_KV  # N m s/rad, servo velocity gain on top of back-EMF damping
+    torque_limit: object = dims.MX64_STALL_TORQUE  # N m, servo force range +-this (MX-64 holding torque)
+    flex_stiffness: object = dims.DEFAULT_FLEX_STIFFNESS  # N m/rad, each compliant leg hinge (10% sag criterion)
+    backbone_stiffness: object = dims.BACKBONE_PITCH_STIFFNESS  # N m/rad, each passive backbone pitch joint
+    payload_kg: object = 0.0  # kg, total payload, split evenly over the N backbone bodies at their centres of mass
 
 
 PARAM_NAMES = ControllerParams._fields
@@ -58,10 +69,21 @@ _RANGES = {
     "head_sync_delay": (0.0, False, 10.0, False),
     "rough_z_scale": (0.0, False, 0.5, False),
     "rough_corr_length": (0.025, False, 2.0, False),
+    "foot_friction": (0.0, False, 5.0, False),
+    "servo_kp": (0.0, True, 200.0, False),
+    "servo_kv": (0.0, False, 2.0, False),
+    "torque_limit": (0.0, True, 15.0, False),
+    "flex_stiffness": (0.1, False, 20.0, False),
+    "backbone_stiffness": (0.0, False, 200.0, False),
+    "payload_kg": (0.0, False, 10.0, False),
 }
 # Notes on the printed Table I ranges: psi_max is printed [-0.6, 0.6]; a non-positive amplitude
 # leaves psi_thres no room, so we require (0, 0.6]. delta_phi is printed [0, phi_down), which
 # cannot hold for phi_down < 0; we read it as at most the width of the roll range, [0, 1].
+# Physical bounds keep the explicit-Euler step stable at dt = 2 ms with margin (docs/MODEL.md):
+# a servo on its 0.004 kg m^2 armature stays below sqrt(200 / 0.004) dt = 0.45, a compliant hinge
+# on 1e-4 kg m^2 below sqrt(20 / 1e-4) dt = 0.9, and kv dt / I below 1; the torque limit stays
+# within twice the MX-64's 7.3 N m, the payload within 10 kg (about 20 segment masses).
 
 RANGE_TEXT = {
     "psi_max": "(0, 0.6] rad",
@@ -79,7 +101,23 @@ RANGE_TEXT = {
     "head_sync_delay": "[0, 10] s",
     "rough_z_scale": "[0, 0.5] m",
     "rough_corr_length": "[0.025, 2] m (one grid cell and up)",
+    "foot_friction": "[0, 5]",
+    "servo_kp": "(0, 200] N m/rad",
+    "servo_kv": "[0, 2] N m s/rad",
+    "torque_limit": "(0, 15] N m",
+    "flex_stiffness": "[0.1, 20] N m/rad",
+    "backbone_stiffness": "[0, 200] N m/rad",
+    "payload_kg": "[0, 10] kg",
 }
+PHYSICAL_PARAM_NAMES = (
+    "foot_friction",
+    "servo_kp",
+    "servo_kv",
+    "torque_limit",
+    "flex_stiffness",
+    "backbone_stiffness",
+    "payload_kg",
+)
 
 
 def _bound(spec, values):

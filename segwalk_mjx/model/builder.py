@@ -62,7 +62,13 @@ class PhysicsConfig:
 
 @dataclasses.dataclass(frozen=True)
 class RobotConfig:
-    """Static structure of one robot: a new value is a new compiled model."""
+    """Static structure of one robot: a new value is a new compiled model.
+
+    The physical values here (gains, torque limit, stiffnesses, payload, ``physics.friction``)
+    build the base model only: the batched rollout (``Simulator``) and ``CpuReferenceRunner``
+    overwrite them per trial with the ``ControllerParams`` physical fields, whose defaults are
+    the defaults here. Plain CPU MuJoCo users of ``build_model`` get these values.
+    """
 
     n_segments: int = 3
     physics: PhysicsConfig = PhysicsConfig()
@@ -71,6 +77,8 @@ class RobotConfig:
     servo_kv: float = dims.DEFAULT_KV  # N m s/rad
     flex_stiffness: float | None = None  # N m/rad; None = derived from the design criterion
     backbone_stiffness: float = dims.BACKBONE_PITCH_STIFFNESS  # N m/rad
+    torque_limit: float = dims.MX64_STALL_TORQUE  # N m, servo force range +-this
+    payload_kg: float = 0.0  # kg, total, split evenly over the backbone bodies (dims.PAYLOAD_RADIUS)
     body_contact: bool = True  # spheres under the roll motors collide with the terrain
 
     def __post_init__(self):
@@ -78,6 +86,10 @@ class RobotConfig:
             raise ValueError(f"n_segments={self.n_segments!r} must be an integer in [2, {MAX_SEGMENTS}]")
         if self.servo_kp <= 0:
             raise ValueError(f"servo_kp={self.servo_kp} must be > 0 N m/rad")
+        if self.torque_limit <= 0:
+            raise ValueError(f"torque_limit={self.torque_limit} must be > 0 N m")
+        if self.payload_kg < 0:
+            raise ValueError(f"payload_kg={self.payload_kg} must be >= 0 kg")
 
     @property
     def root_segment(self) -> int:
@@ -313,14 +325,33 @@ def build_spec(cfg: RobotConfig) -> mujoco.MjSpec:
             act.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
             act.ctrlrange = list(rng)
             act.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
-            act.forcerange = [-dims.MX64_STALL_TORQUE, dims.MX64_STALL_TORQUE]
+            act.forcerange = [-cfg.torque_limit, cfg.torque_limit]
     for i in range(n):
         for s in LEG_SIDES:
             sens = spec.add_sensor(name=f"seg{i}_{s}_touch")
             sens.type = mujoco.mjtSensor.mjSENS_TOUCH
             sens.objtype = mujoco.mjtObj.mjOBJ_SITE
             sens.objname = f"seg{i}_{s}_foot_site"
+    if cfg.payload_kg > 0:
+        _add_payload(spec, cfg)
     return spec
+
+
+def _add_payload(spec: mujoco.MjSpec, cfg: RobotConfig):
+    """One dense ball of payload_kg / N on each backbone body, centred on the body's centre of
+    mass as compiled without it (so that the centre of mass and principal axes stay put, which
+    is what the per-trial payload of sim/physical.py writes)."""
+    base = spec.compile()
+    n = cfg.n_segments
+    for i in range(n):
+        body = spec.body(f"seg{i}")
+        ball = body.add_geom(name=f"seg{i}_payload", type=mujoco.mjtGeom.mjGEOM_SPHERE)
+        ball.size = [dims.PAYLOAD_RADIUS, 0, 0]
+        ball.pos = list(base.body(f"seg{i}").ipos)
+        ball.mass = cfg.payload_kg / n
+        ball.contype = 0
+        ball.conaffinity = 0
+        ball.rgba = [0.6, 0.1, 0.1, 1]
 
 
 def build_model(cfg: RobotConfig) -> mujoco.MjModel:

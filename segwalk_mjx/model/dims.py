@@ -213,6 +213,13 @@ def derive_flex_stiffness(servo_kp: float = DEFAULT_KP, leg_length: float = LEG_
     return hi
 
 
+DEFAULT_FLEX_STIFFNESS = derive_flex_stiffness()  # N m/rad (3.45), at DEFAULT_KP
+
+# Payload: one dense ball per backbone body, centred on the body's centre of mass, so that it
+# adds mass without moving the centre of mass or turning the principal axes.
+PAYLOAD_RADIUS = 0.01  # m; adds 2/5 m r^2 to each principal inertia
+
+
 def swing_clearance(leg_length: float = LEG_LENGTH, servo_kp: float = DEFAULT_KP) -> float:
     """Height (m) of a lifted foot above flat ground with the other legs standing (statics).
 

@@ -20,6 +20,11 @@ class SimConfig:
     floating_lift: float = 0.5  # m, floating robots start this far above the ground
     drop_clearance: float = 0.003  # m, lowest foot starts this far above the terrain
     record_qpos: bool = False  # also return qpos per sample (for rendering and replay)
+    # True: the physical ControllerParams fields are batched model fields, set per trial (sim/physical.py).
+    # False: the model's arrays stay compiled-in constants, bit-identical to the results before
+    # per-trial physics existed (batching a field changes XLA's rounding in the last bits), and
+    # every trial's physical fields must equal the robot's values (checked by Simulator.launch).
+    per_trial_physics: bool = False
 
     def __post_init__(self):
         if self.control_decimation < 1 or self.obs_every % self.control_decimation:

@@ -13,6 +13,7 @@ import numpy as np
 from segwalk_mjx.control.params import ControllerParams
 from segwalk_mjx.control.reference import ReferenceProfile, codes_of, controller_from_codes
 from segwalk_mjx.model.builder import ModelIndex, build_model
+from segwalk_mjx.sim import physical
 from segwalk_mjx.sim.config import SimConfig
 from segwalk_mjx.terrain import generators as terrain
 
@@ -22,9 +23,13 @@ class CpuReferenceRunner:
 
     def __init__(self, cfg: SimConfig):
         self.cfg = cfg
+        if cfg.per_trial_physics:
+            physical.check_base_robot(cfg.robot)
         self.model = build_model(cfg.robot)
         self.index = ModelIndex.from_model(self.model, cfg.robot.n_segments)
         self.data = mujoco.MjData(self.model)
+        self.physical_index = physical.PhysicalIndex.from_model(self.model, cfg.robot.n_segments)
+        self._physical_base = {k: getattr(self.model, k).copy() for k in physical.FIELDS}
 
     def run(self, qpos0, fsm_codes, params: ControllerParams, heights, gravity_z: float, n_samples=None) -> dict:
         """Simulate one trial from ``qpos0`` and controller state ``fsm_codes``.
@@ -40,6 +45,10 @@ class CpuReferenceRunner:
         p = ControllerParams(*[float(v) for v in params])
         m.hfield_data[:] = np.asarray(terrain.to_hfield_data(heights, cfg.robot.grid))
         m.opt.gravity[:] = (0.0, 0.0, gravity_z)
+        if cfg.per_trial_physics:  # as the MJX rollout does
+            physical.write_cpu_model(m, self._physical_base, p, self.physical_index)
+        else:
+            physical.check_params_match_robot(p, cfg.robot)
         mujoco.mj_resetData(m, d)
         d.qpos[:] = qpos0
         mujoco.mj_forward(m, d)

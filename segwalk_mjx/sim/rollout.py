@@ -9,7 +9,8 @@ robot shape, runs CPU sub-batches and returns numpy arrays.
 Layout: ``jit(scan over samples(scan over steps(vmap over trials(step))))``. The trial axis is
 inside the time loop because on CPU the other nesting is pathologically slow (NOTES 3); on GPU
 both run alike. Per trial the model differs only in batched array fields (terrain heights,
-gravity), so one compile serves every terrain and every parameter value. On CPU a batch runs as
+gravity, and the physical parameters of sim/physical.py: friction, servo gains, torque limit,
+stiffnesses, payload), so one compile serves every terrain and every parameter value. On CPU a batch runs as
 sub-batches of ``batch_block`` trials through one program compiled for that size
 (``auto_batch_block``); on GPU the whole batch is one program.
 
@@ -38,6 +39,7 @@ from segwalk_mjx.control.motor import ProfileState, profile_step
 from segwalk_mjx.control.params import ControllerParams, delay_steps
 from segwalk_mjx.model import dims
 from segwalk_mjx.model.builder import ModelIndex, RobotConfig, build_model
+from segwalk_mjx.sim import physical
 from segwalk_mjx.sim.config import SimConfig  # its old home: importable from here too
 from segwalk_mjx.sim.quiet_mjx import mjx
 from segwalk_mjx.terrain import generators as terrain
@@ -98,10 +100,20 @@ def _robot_statics(robot: RobotConfig) -> tuple[ModelIndex, mjx.Data]:
     return ModelIndex.from_model(mj_model, robot.n_segments), data0
 
 
-def batched_axes(model: mjx.Model):
+@functools.cache
+def _physical_index(robot: RobotConfig) -> physical.PhysicalIndex:
+    return physical.PhysicalIndex.from_model(build_model(robot), robot.n_segments)
+
+
+BATCHED_FIELDS = ("hfield_data", "opt.gravity", *physical.FIELDS)
+
+
+def batched_axes(model: mjx.Model, per_trial_physics: bool = False):
     """vmap axes of a per-trial batch of ``model``: 0 for the fields trials differ in (terrain
-    heights ``hfield_data``, ``opt.gravity``), None for every shared field."""
-    return jax.tree_util.tree_map(lambda _: None, model).tree_replace({"hfield_data": 0, "opt.gravity": 0})
+    heights ``hfield_data``, ``opt.gravity``, and with ``per_trial_physics`` the physical fields
+    ``physical.FIELDS``), None for every shared field."""
+    fields = BATCHED_FIELDS if per_trial_physics else BATCHED_FIELDS[:2]
+    return jax.tree_util.tree_map(lambda _: None, model).tree_replace(dict.fromkeys(fields, 0))
 
 
 def terrain_batch(grid, trial_keys, terrain_codes, rough_z_scale, rough_corr_length) -> jax.Array:
@@ -117,19 +129,24 @@ def terrain_batch(grid, trial_keys, terrain_codes, rough_z_scale, rough_corr_len
     return jax.vmap(lambda k, c, z, ell: terrain.terrain_heights(k, c, grid, z, ell))(keys, codes, scale, corr)
 
 
-def batch_model(model: mjx.Model, grid, heights, terrain_codes) -> mjx.Model:
-    """``model`` with a leading trial axis on its terrain and gravity (``batched_axes``).
+def batch_model(model: mjx.Model, cfg: SimConfig, heights, terrain_codes, params: ControllerParams) -> mjx.Model:
+    """``model`` (of ``cfg.robot``) with a leading trial axis on the fields of ``batched_axes``.
 
-    ``heights``: (B, nrow, ncol) m on ``grid``; ``terrain_codes``: (B,) int, floating trials get
-    zero gravity.
+    ``heights``: (B, nrow, ncol) m on ``cfg.robot.grid``; ``terrain_codes``: (B,) int, floating
+    trials get zero gravity; ``params``: ControllerParams with fields (B,), whose physical fields
+    are written per trial (``physical.physical_fields``) when ``cfg.per_trial_physics``.
     """
-    hfield = jax.vmap(lambda h: terrain.to_hfield_data(h, grid))(heights)
+    hfield = jax.vmap(lambda h: terrain.to_hfield_data(h, cfg.robot.grid))(heights)
     gz = jnp.where(terrain_codes == terrain.FLOATING, 0.0, -dims.GRAVITY)
     gravity = jnp.stack([jnp.zeros_like(gz), jnp.zeros_like(gz), gz], axis=-1)
-    return jax.vmap(
-        lambda h, g: model.tree_replace({"hfield_data": h, "opt.gravity": g}),
-        out_axes=batched_axes(model),
-    )(hfield, gravity)
+    index = _physical_index(cfg.robot)
+    base = {name: getattr(model, name) for name in physical.FIELDS}
+
+    def one(h, g, p):
+        fields = physical.physical_fields(base, p, index, jnp) if cfg.per_trial_physics else {}
+        return model.tree_replace({"hfield_data": h, "opt.gravity": g, **fields})
+
+    return jax.vmap(one, out_axes=batched_axes(model, cfg.per_trial_physics))(hfield, gravity, params)
 
 
 def delays_in_steps(params: ControllerParams, control_dt: float) -> tuple[jax.Array, jax.Array, jax.Array]:
@@ -145,7 +162,7 @@ def initial_states(
     Arguments as :func:`rollout` (fields of ``params`` shape (B,)).
     """
     one = functools.partial(_initial_state, cfg)
-    return jax.vmap(one, in_axes=(batched_axes(batched_model), 0, 0, 0, 0))(
+    return jax.vmap(one, in_axes=(batched_axes(batched_model, cfg.per_trial_physics), 0, 0, 0, 0))(
         batched_model, trial_keys, params, heights, terrain_codes
     )
 
@@ -157,8 +174,8 @@ def rollout(
 
     Args:
         cfg: static settings (a change recompiles).
-        batched_model: the robot's ``mjx.Model`` with a trial axis on terrain and gravity
-            (``batch_model``).
+        batched_model: the robot's ``mjx.Model`` with a trial axis on terrain, gravity and the
+            physical fields (``batch_model``).
         params: ControllerParams with fields of shape (B,).
         trial_keys: (B,) typed JAX keys (``trial_keys``); streams 1 and 2 draw phases and heading.
         terrain_codes: (B,) int32 terrain codes.
@@ -167,7 +184,7 @@ def rollout(
     Returns:
         (observations with leading axes (B, T), final TrialState with leading axis B).
     """
-    axes = batched_axes(batched_model)
+    axes = batched_axes(batched_model, cfg.per_trial_physics)
     st = initial_states(cfg, batched_model, params, trial_keys, terrain_codes, heights)
     nan_vel = jnp.where(nan_mask[:, None], jnp.nan, st.data.qvel)
     st = st._replace(data=st.data.replace(qvel=nan_vel))
@@ -197,7 +214,7 @@ def simulate(cfg: SimConfig, model: mjx.Model, trial_keys, params: ControllerPar
     heights = terrain_batch(cfg.robot.grid, trial_keys, terrain_codes, params.rough_z_scale, params.rough_corr_length)
     return rollout(
         cfg,
-        batch_model(model, cfg.robot.grid, heights, terrain_codes),
+        batch_model(model, cfg, heights, terrain_codes, params),
         params,
         trial_keys,
         terrain_codes,
@@ -285,6 +302,8 @@ class Simulator:
 
     def __init__(self, cfg: SimConfig = DEFAULT_SIM_CONFIG, batch_block: int | None = None):
         self.cfg = cfg
+        if cfg.per_trial_physics:
+            physical.check_base_robot(cfg.robot)
         self.mj_model: mujoco.MjModel = build_model(cfg.robot)
         self.index = ModelIndex.from_model(self.mj_model, cfg.robot.n_segments)
         if batch_block is None:
@@ -325,6 +344,8 @@ class Simulator:
         b = len(terrain_codes)
         if nan_mask is None:
             nan_mask = np.zeros(b, bool)
+        if not self.cfg.per_trial_physics:
+            physical.check_params_match_robot(params, self.cfg.robot)
         block = self.batch_block
         if block and (devices is None or len(devices) == 1):
             return self._launch_blocks(trial_keys, params, terrain_codes, nan_mask, devices)
@@ -392,7 +413,7 @@ class Simulator:
 
 def _initial_states_from_keys(cfg: SimConfig, model: mjx.Model, trial_keys, params, terrain_codes) -> TrialState:
     heights = terrain_batch(cfg.robot.grid, trial_keys, terrain_codes, params.rough_z_scale, params.rough_corr_length)
-    mb = batch_model(model, cfg.robot.grid, heights, terrain_codes)
+    mb = batch_model(model, cfg, heights, terrain_codes, params)
     return initial_states(cfg, mb, params, trial_keys, terrain_codes, heights)
 
 

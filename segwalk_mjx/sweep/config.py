@@ -25,7 +25,10 @@ defaults are listed. Unknown sections or keys are errors.
     terrain name -> {parameter = number}, default {}: per-terrain values of fixed ``[params]``,
     e.g. the paper's larger T_rise and T_fall on very rough ground, line 219).
 ``[params]``
-    Any ``ControllerParams`` field; unnamed fields keep their defaults. A value is one of
+    Any ``ControllerParams`` field, the physical ones included (``foot_friction``, ``servo_kp``,
+    ``servo_kv``, ``torque_limit``, ``flex_stiffness``, ``backbone_stiffness``, ``payload_kg``:
+    per trial without recompiling; docs/MODEL.md); unnamed fields keep their defaults, and the
+    default of ``foot_friction`` is ``physics.friction``. A value is one of
     ``0.5`` (fixed), ``[0.1, 0.2]`` (grid axis), ``{range = [lo, hi], n = K}`` (grid axis of K
     evenly spaced values, ends included) or ``{uniform = [lo, hi]}`` (drawn per trial).
 ``[metrics]``
@@ -66,7 +69,7 @@ from pathlib import Path
 
 import numpy as np
 
-from segwalk_mjx.control.params import PARAM_NAMES, RANGE_TEXT, ControllerParams, validate
+from segwalk_mjx.control.params import PARAM_NAMES, PHYSICAL_PARAM_NAMES, RANGE_TEXT, ControllerParams, validate
 from segwalk_mjx.errors import ParameterError, SweepError, UserError  # re-exported: their old home
 from segwalk_mjx.metrics import gait
 from segwalk_mjx.metrics.phaser import DEFAULT_ORDER
@@ -257,6 +260,19 @@ class Sweep:
             control_decimation=sim["control_decimation"],
             heading_spread=sim["heading_spread"],
             max_speed=sim["max_speed"],
+            per_trial_physics=self.per_trial_physics,
+        )
+
+    @property
+    def per_trial_physics(self) -> bool:
+        """Whether any trial's physical parameters differ from the model's defaults: only then
+        are they batched model fields (SimConfig.per_trial_physics; otherwise results stay
+        bit-identical to those of sweeps made before the parameters existed)."""
+        defaults = _physical_defaults(self.resolved)
+        overridden = {n for table in self.resolved["terrain"]["params"].values() for n in table}
+        return any(
+            name in overridden or self.params[name].kind != "fixed" or self.params[name].values[0] != defaults[name]
+            for name in PHYSICAL_PARAM_NAMES
         )
 
     # ---- trials ----------------------------------------------------------------------------------
@@ -440,8 +456,18 @@ def sweep_hash(resolved: dict) -> str:
     resolved = dict(resolved)
     if not resolved.get("terrain", {}).get("params", True):  # keep the hash of sweeps made before the key
         resolved["terrain"] = {k: v for k, v in resolved["terrain"].items() if k != "params"}
+    if "params" in resolved:  # physical parameters at their defaults: the hash of sweeps made before them
+        defaults = _physical_defaults(resolved)
+        resolved["params"] = {k: v for k, v in resolved["params"].items() if k not in defaults or v != defaults[k]}
     text = json.dumps({"schema": SCHEMA_VERSION, **resolved}, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode()).hexdigest()
+
+
+def _physical_defaults(resolved: dict) -> dict[str, float]:
+    """Default value of each physical parameter in a sweep (foot friction: ``physics.friction``)."""
+    defaults = {name: getattr(ControllerParams(), name) for name in PHYSICAL_PARAM_NAMES}
+    defaults["foot_friction"] = resolved.get("physics", {}).get("friction", defaults["foot_friction"])
+    return defaults
 
 
 # ---------------------------------------------------------------------------------------------
@@ -509,6 +535,8 @@ def sweep_from_dict(
             if key in overrides and section == "sweep":
                 field = f"{field} (--{key.replace('_', '-')})"
             if kind == "param":
+                if key == "foot_friction" and _is_num(resolved["physics"]["friction"]):
+                    default = resolved["physics"]["friction"]  # the friction the model is built with
                 spec = _parse_param(key, given.get(key, default), key in given, errors)
                 specs[key] = spec
                 out[key] = spec.source
@@ -732,7 +760,9 @@ def _check_terrain_params(resolved: dict, errors: list[str]):
             continue
         for name, v in values.items():
             if name not in PARAM_NAMES:
-                errors.append(f"unknown key {where}.{name}; allowed: the ControllerParams fields {', '.join(PARAM_NAMES)}")
+                errors.append(
+                    f"unknown key {where}.{name}; allowed: the ControllerParams fields {', '.join(PARAM_NAMES)}"
+                )
                 continue
             source = resolved["params"][name]
             if not _is_num(source):
