@@ -1,9 +1,9 @@
 """Physical parameters per trial: they reach the physics, never recompile, and are validated.
 
-2 segments (3 for the CPU comparison, as tests/test_model.py) and short rollouts keep compiles small. The MJX-vs-CPU check writes the values
-through the rollout's own ``batch_model`` and compares against CPU MuJoCo models compiled by the
-builder with the value baked in (derived constants recomputed by the compiler, which MJX does
-not do: sim/physical.py).
+2 segments (3 for the CPU comparison, as in tests/test_model.py) and short rollouts keep the
+compiles small. The MJX-vs-CPU check writes the values through the rollout's own
+``batch_model`` and compares against CPU MuJoCo models compiled by the builder with the value
+baked in (derived constants recomputed by the compiler, which MJX does not do: sim/physical.py).
 """
 
 import subprocess
