@@ -215,6 +215,7 @@ backbone_stiffness = 10.0
 payload_kg = 0.2
 [metrics]
 calibration_trials = 1
+transient_s = 0.2
 """
 
 
