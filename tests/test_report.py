@@ -255,6 +255,11 @@ def test_break_wraps_and_varied_parameters():
     assert np.isnan(y[2]) and np.isnan(x[2]) and len(y) == 5
     df = pd.DataFrame({"psi_max": [0.6, 0.6], "delta_phi": [0.5, 0.6], "terrain": ["flat"] * 2})
     assert varied_parameters(df) == ["delta_phi"]
+    # a value set per terrain (terrain.params) is a property of the terrain, not a varied parameter
+    per_terrain = pd.DataFrame(
+        {"n_segments": [3] * 4, "terrain": ["flat", "flat", "rough", "rough"], "t_rise": [0.1, 0.1, 0.12, 0.12]}
+    )
+    assert varied_parameters(per_terrain) == []
 
 
 def test_bootstrap_large_sample_uses_order_statistics():

@@ -37,13 +37,18 @@ def _param_defaults() -> dict[str, float]:
 
 
 def varied_parameters(df: pd.DataFrame) -> list[str]:
-    """Controller parameters that take more than one value in the table (grid or random)."""
+    """Controller parameters that take more than one value within one robot length and terrain
+    (grid or random). A per-terrain setting (``terrain.params``) is a property of its terrain,
+    confounded with it, so it is not "varied"."""
     out = []
+    groups = [df] if not {"n_segments", "terrain"} <= set(df) else [g for _, g in df.groupby(["n_segments", "terrain"])]
     for name in _param_names():
         if name in df:
-            values = pd.to_numeric(df[name], errors="coerce").to_numpy(dtype=np.float64)
-            if np.unique(values[np.isfinite(values)]).size > 1:
-                out.append(name)
+            for g in groups:
+                values = pd.to_numeric(g[name], errors="coerce").to_numpy(dtype=np.float64)
+                if np.unique(values[np.isfinite(values)]).size > 1:
+                    out.append(name)
+                    break
     return out
 
 
