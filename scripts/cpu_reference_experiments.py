@@ -179,6 +179,7 @@ def hill_turn(args):
 def traversals(args):
     """Whole hill (45 s) and stairs (70 s) traversals with Table I, seed 5: fell? crossed?"""
     from segwalk_mjx.metrics.body_frame import posture
+    from segwalk_mjx.metrics.locomotion import fell as fell_test
     from segwalk_mjx.terrain.generators import feature_end
 
     for terrain, duration in (("hill", 45.0), ("stairs", 70.0)):
@@ -192,7 +193,10 @@ def traversals(args):
         rows = []
         for i in range(args.trials):
             f = posture(b["seg_pos"][i], b["seg_zaxis"][i], b["ground_z"][i])
-            fell = bool(np.any((f["height"] < 0.05) | (np.abs(f["roll"]) > 1.0)))
+            # the engine's fall test (a low body for a while, or a large tilt), not a one-sample check
+            fell = bool(
+                fell_test(f["height"], f["pitch"], f["roll"], b["time"], dims.unloaded_height(dims.NOMINAL_STANCE_ROLL))
+            )
             x_end = float(b["seg_pos"][i, -1, :, 0].mean())
             rows.append(
                 f"{'fell' if fell else 'up'} x_end {x_end:.2f} m{' crossed' if x_end > feature_end(terrain) else ''}"

@@ -45,7 +45,12 @@ def main(argv=None) -> int:
         tid = int(z["trial_id"])
         heading, t_mid = smoothed_heading_deg(z["seg_pos"], z["time"])
         x = z["seg_pos"].mean(axis=1)[:, 0]
-        row = {"trial_id": tid, "segments": int(z["n_segments"]), "terrain": terrain, "fell": bool(trials.loc[tid, "fell"])}
+        row = {
+            "trial_id": tid,
+            "segments": int(z["n_segments"]),
+            "terrain": terrain,
+            "fell": bool(trials.loc[tid, "fell"]),
+        }
         for t in args.times:
             row[f"heading@{t:g}s"] = int(round(heading[np.argmin(abs(t_mid - t))]))
             row[f"x@{t:g}s"] = round(float(x[np.argmin(abs(z["time"] - t))]), 2)
