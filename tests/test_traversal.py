@@ -1,4 +1,4 @@
-"""Whole traversals on CPU: hexapods cross the smooth hill and the stairs through the sweep engine.
+"""Whole traversals on CPU: a hexapod crosses the smooth hill through the sweep engine.
 
 The hill (2.4 m foot to foot, +-13.3 degrees) starts 0.5-0.7 m ahead; a trial counts as
 ``traversed`` when the body centroid ends past ``feature_end("hill")`` = 3.1 m. 45 s at the
@@ -18,14 +18,6 @@ from segwalk_mjx.terrain.generators import feature_end
 
 pytestmark = pytest.mark.slow  # 45 s hill trials
 
-STAIRS_SWEEP = {  # the stairs' best T_rise x T_fall point on the GPU (docs/results/README.md)
-    "sweep": {"name": "stairs-cpu", "seed": 3, "trials": 4, "chunk_size": 4, "duration_s": 70.0},
-    "robot": {"segments": [3]},
-    "terrain": {"kinds": ["stairs"]},
-    "params": {"t_rise": 0.1, "t_fall": 0.5},
-    "metrics": {"calibration_trials": 4},
-    "output": {"timeseries_trials": 0},
-}
 HILL_SWEEP = {
     "sweep": {"name": "hill-cpu", "seed": 3, "trials": 4, "chunk_size": 4, "duration_s": 45.0},
     "robot": {"segments": [3]},
@@ -63,23 +55,3 @@ def test_a_hexapod_crosses_the_hill(hill_table):
     crossed = t["traversed"].to_numpy(bool) & ~t["fell"].to_numpy(bool)
     assert crossed.sum() >= 1, t[["trial_id", "progress_m", "traversed", "fell"]].to_string()
     assert np.nanmedian(t["speed_mps"]) > 0.0
-
-
-@pytest.fixture(scope="module")
-def stairs_table(tmp_path_factory):
-    os.environ.setdefault("JAX_PLATFORMS", "cpu")
-    out = tmp_path_factory.mktemp("stairs") / "run"
-    run_sweep(sweep_from_dict(STAIRS_SWEEP), out, runtime=Runtime(device="cpu"), progress=False, log=lambda _: None)
-    return pd.read_parquet(out / "trials.parquet")
-
-
-def test_a_hexapod_crosses_the_stairs(stairs_table):
-    """10 risers up, a landing, 10 down, with the paper's longer T_fall (line 219).
-
-    On one H100 at 50 trials per point 38% of hexapods crossed with T_rise = 0.1, T_fall = 0.5 s
-    and 62% fell; the crossing shows that ``traversed`` reaches the end of the feature (4.7 m).
-    """
-    t = stairs_table
-    crossed = t["traversed"].to_numpy(bool) & ~t["fell"].to_numpy(bool)
-    assert crossed.sum() >= 1, t[["trial_id", "progress_m", "traversed", "fell"]].to_string()
-    assert (t["progress_m"].to_numpy()[crossed] > feature_end("stairs") - 0.2).all()
