@@ -181,9 +181,9 @@ def _sync_section(results: Results, figdir: Path, refs: dict) -> str:
     caption = (
         f"Fig. 1. Phase error |wrap(even/odd phase difference - pi)| (rad) against time in gait periods from random "
         f"initial phases, terrains {', '.join(wanted) or 'none'}; one panel per robot length "
-        f"({', '.join(str(n) for n in sorted(views_by_n)) or 'none'} segments). Thick: median over "
-        f"{n_traces} trials with saved time series (reference case of each terrain); band: 10-90%; thin: individual "
-        f"trials; dotted: lock threshold {threshold} rad."
+        f"({', '.join(str(n) for n in sorted(views_by_n)) or 'none'} segments). Thick: per terrain, median over "
+        f"the reference case's trials with saved time series ({n_traces} traces in all); band: 10-90%; "
+        f"thin: individual trials; dotted: lock threshold {threshold} rad."
     )
     table = _md_table(
         [
