@@ -169,12 +169,17 @@ def _add_leg(cfg: RobotConfig, hip, seg: int, side: int):
     site.size = [1.5 * dims.FOOT_RADIUS, 0, 0]
 
 
+def _terrain_friction(cfg: RobotConfig) -> list[float]:
+    """(sliding, torsional, rolling) friction of the terrain and of everything touching it."""
+    return [cfg.physics.friction, 0.005, 0.0001]
+
+
 def _touches_terrain(geom, cfg: RobotConfig):
     """Make ``geom`` collide with the terrain (contype 1) but never with the robot itself."""
     geom.contype = 0
     geom.conaffinity = 1
     geom.condim = cfg.physics.foot_condim
-    geom.friction = [cfg.physics.friction, 0.005, 0.0001]
+    geom.friction = _terrain_friction(cfg)
     # Stiff contact so that ground penetration stays well below the legs' design sag.
     geom.solref = [max(0.005, 2.5 * cfg.physics.timestep), 1.0]
 
@@ -259,7 +264,7 @@ def build_spec(cfg: RobotConfig) -> mujoco.MjSpec:
     ground.pos = [grid.center_x, 0, 0]
     ground.contype = 1
     ground.conaffinity = 0
-    ground.friction = [cfg.physics.friction, 0.005, 0.0001]  # the same as _touches_terrain: max(a, b) = a
+    ground.friction = _terrain_friction(cfg)  # both sides of the contact: MuJoCo takes max(a, b)
     ground.material = "terrain_mat"
     light = spec.worldbody.add_light(name="sun", pos=[0, 0, 3], dir=[0, 0, -1])
     light.type = mujoco.mjtLightType.mjLIGHT_DIRECTIONAL

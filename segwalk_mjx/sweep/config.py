@@ -453,14 +453,21 @@ def _group_chunk_count(cases: list[Case], m: int, cs: int) -> int:
 
 
 def sweep_hash(resolved: dict) -> str:
-    resolved = dict(resolved)
-    if not resolved.get("terrain", {}).get("params", True):  # keep the hash of sweeps made before the key
-        resolved["terrain"] = {k: v for k, v in resolved["terrain"].items() if k != "params"}
-    if "params" in resolved:  # physical parameters at their defaults: the hash of sweeps made before them
-        defaults = _physical_defaults(resolved)
-        resolved["params"] = {k: v for k, v in resolved["params"].items() if k not in defaults or v != defaults[k]}
-    text = json.dumps({"schema": SCHEMA_VERSION, **resolved}, sort_keys=True, separators=(",", ":"))
+    text = json.dumps(
+        {"schema": SCHEMA_VERSION, **_without_later_defaults(resolved)}, sort_keys=True, separators=(",", ":")
+    )
     return hashlib.sha256(text.encode()).hexdigest()
+
+
+def _without_later_defaults(resolved: dict) -> dict:
+    """``resolved`` less the keys added to the schema later that hold their defaults, so that a
+    sweep made before a key existed keeps its hash (and its results directory stays resumable)."""
+    later = {"terrain": {"params": {}}, "params": _physical_defaults(resolved)}
+    out = dict(resolved)
+    for section, defaults in later.items():
+        if section in out:
+            out[section] = {k: v for k, v in out[section].items() if k not in defaults or v != defaults[k]}
+    return out
 
 
 def _physical_defaults(resolved: dict) -> dict[str, float]:
