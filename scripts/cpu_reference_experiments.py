@@ -26,7 +26,8 @@ from segwalk_mjx.metrics import fit_phaser_from_obs, summarize_batch  # noqa: E4
 from segwalk_mjx.model import dims  # noqa: E402
 from segwalk_mjx.model.builder import PhysicsConfig, RobotConfig  # noqa: E402
 from segwalk_mjx.sim.cpu import CpuReferenceRunner  # noqa: E402
-from segwalk_mjx.sim.rollout import SimConfig, Simulator, trial_keys  # noqa: E402
+from segwalk_mjx.sim.rollout import SimConfig, trial_keys  # noqa: E402
+from segwalk_mjx.sim.simulator import Simulator
 from segwalk_mjx.terrain.generators import TERRAIN_CODES  # noqa: E402
 
 

@@ -9,7 +9,8 @@ import pytest  # noqa: E402
 
 from segwalk_mjx.control.params import ControllerParams  # noqa: E402
 from segwalk_mjx.model.builder import RobotConfig  # noqa: E402
-from segwalk_mjx.sim.rollout import SimConfig, Simulator, trial_keys  # noqa: E402
+from segwalk_mjx.sim.rollout import SimConfig, trial_keys  # noqa: E402
+from segwalk_mjx.sim.simulator import Simulator
 from segwalk_mjx.terrain.generators import TERRAIN_CODES  # noqa: E402
 
 BATCH = 4  # every rollout fixture uses this batch size, so the 3-segment rollout compiles once

@@ -23,7 +23,8 @@ SCRIPT = textwrap.dedent(
     import jax, numpy as np
     from segwalk_mjx.control.params import ControllerParams
     from segwalk_mjx.model.builder import RobotConfig
-    from segwalk_mjx.sim.rollout import SimConfig, Simulator, trial_keys
+    from segwalk_mjx.sim.rollout import SimConfig, trial_keys
+    from segwalk_mjx.sim.simulator import Simulator
     assert len(jax.devices()) == 4, jax.devices()
     sim = Simulator(SimConfig(robot=RobotConfig(2), duration=0.4, obs_every=20))
     keys = trial_keys(5, np.arange(4))

@@ -44,7 +44,8 @@ from segwalk_mjx.metrics import fit_phaser_from_obs, summarize_batch
 from segwalk_mjx.model import dims
 from segwalk_mjx.model.builder import RobotConfig
 from segwalk_mjx.sim.cpu import CpuReferenceRunner
-from segwalk_mjx.sim.rollout import SimConfig, Simulator, trial_keys
+from segwalk_mjx.sim.rollout import SimConfig, trial_keys
+from segwalk_mjx.sim.simulator import Simulator
 from segwalk_mjx.terrain.generators import TERRAIN_CODES
 
 TERRAINS = ("flat",) * 3 + ("rough",) * 3

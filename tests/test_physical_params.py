@@ -20,7 +20,8 @@ from segwalk_mjx.control.params import PHYSICAL_PARAM_NAMES, ControllerParams, P
 from segwalk_mjx.model import dims
 from segwalk_mjx.model.builder import ModelIndex, PhysicsConfig, RobotConfig, build_model
 from segwalk_mjx.sim.quiet_mjx import mjx
-from segwalk_mjx.sim.rollout import SimConfig, Simulator, batch_model, batched_axes, trial_keys
+from segwalk_mjx.sim.rollout import SimConfig, batch_model, batched_axes, trial_keys
+from segwalk_mjx.sim.simulator import Simulator
 from segwalk_mjx.sweep.config import SweepError, sweep_from_dict
 from segwalk_mjx.terrain.generators import TERRAIN_CODES
 from tests.helpers import assert_close

@@ -8,15 +8,8 @@ import numpy as np
 from segwalk_mjx.control.params import ControllerParams
 from segwalk_mjx.model.builder import RobotConfig, build_model
 from segwalk_mjx.sim.quiet_mjx import mjx
-from segwalk_mjx.sim.rollout import (
-    SimConfig,
-    Simulator,
-    batch_model,
-    batched_axes,
-    rollout,
-    terrain_batch,
-    trial_keys,
-)
+from segwalk_mjx.sim.rollout import SimConfig, batch_model, batched_axes, rollout, terrain_batch, trial_keys
+from segwalk_mjx.sim.simulator import Simulator
 from segwalk_mjx.terrain.generators import TERRAIN_CODES
 
 

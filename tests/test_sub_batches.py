@@ -5,14 +5,8 @@ import pytest
 
 from segwalk_mjx.control.params import ControllerParams
 from segwalk_mjx.model.builder import RobotConfig, build_model
-from segwalk_mjx.sim.rollout import (
-    CPU_BATCH_BLOCK,
-    LAPACK_PARALLEL_WORK,
-    Simulator,
-    auto_batch_block,
-    simulate,
-    trial_keys,
-)
+from segwalk_mjx.sim.rollout import CPU_BATCH_BLOCK, LAPACK_PARALLEL_WORK, auto_batch_block, simulate, trial_keys
+from segwalk_mjx.sim.simulator import Simulator
 
 
 @pytest.mark.parametrize("segments", [2, 3, 4, 5, 8, 16, 32])
@@ -57,7 +51,7 @@ def test_a_large_chunk_reaches_lapack_only_in_sub_batches(sim3, monkeypatch):
     import jax
 
     dispatched = []
-    monkeypatch.setattr(sim3, "_rollout", lambda *args: dispatched.append(args))  # record, do not run
+    monkeypatch.setattr(sim3, "_dispatch", lambda args, n_samples: dispatched.append(args))  # record, do not run
     sim3.launch(trial_keys(0, np.arange(100)), ControllerParams(), np.zeros(100, np.int32))
     monkeypatch.undo()
     assert len(dispatched) == 13 and {len(a[2]) for a in dispatched} == {8}  # 100 trials -> 13 x 8

@@ -63,7 +63,8 @@ def _peak_bytes():
 
 
 def bench_engine(robot: RobotConfig, terrain: str, batch: int, s: BenchSettings) -> dict:
-    from segwalk_mjx.sim.rollout import SimConfig, Simulator, trial_keys
+    from segwalk_mjx.sim.rollout import SimConfig, trial_keys
+    from segwalk_mjx.sim.simulator import Simulator
 
     sim = Simulator(SimConfig(robot=robot, duration=s.seconds, obs_every=s.obs_every))
     keys = trial_keys(0, np.arange(batch))
@@ -91,7 +92,8 @@ def bench_bare_mjx(robot: RobotConfig, terrain: str, batch: int, s: BenchSetting
     import jax.numpy as jnp
 
     from segwalk_mjx.sim.quiet_mjx import mjx
-    from segwalk_mjx.sim.rollout import SimConfig, Simulator, batch_model, batched_axes, trial_keys
+    from segwalk_mjx.sim.rollout import SimConfig, batch_model, batched_axes, trial_keys
+    from segwalk_mjx.sim.simulator import Simulator
 
     sim = Simulator(SimConfig(robot=robot, duration=s.seconds, obs_every=s.obs_every))
     keys = trial_keys(0, np.arange(batch))
@@ -240,7 +242,8 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 import numpy as np
 from segwalk_mjx.control.params import ControllerParams
 from segwalk_mjx.model.builder import RobotConfig
-from segwalk_mjx.sim.rollout import SimConfig, Simulator, trial_keys
+from segwalk_mjx.sim.rollout import SimConfig, trial_keys
+from segwalk_mjx.sim.simulator import Simulator
 sim = Simulator(SimConfig(robot=RobotConfig(int(sys.argv[1])), duration=0.2))
 t0 = time.perf_counter()
 sim.rollout(trial_keys(0, np.arange(4)), ControllerParams(), np.full(4, 2))

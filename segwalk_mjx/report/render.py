@@ -36,7 +36,8 @@ def simulate_for_video(
 
     from segwalk_mjx.control.params import ControllerParams
     from segwalk_mjx.model.builder import PhysicsConfig, RobotConfig
-    from segwalk_mjx.sim.rollout import SimConfig, Simulator, trial_keys
+    from segwalk_mjx.sim.rollout import SimConfig, trial_keys
+    from segwalk_mjx.sim.simulator import Simulator
     from segwalk_mjx.terrain.kinds import TERRAIN_CODES
 
     robot = RobotConfig(n_segments, physics=physics or PhysicsConfig())

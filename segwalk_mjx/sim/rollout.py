@@ -3,8 +3,8 @@
 The core is a pure function, the way ``mjx.step(m, d)`` is: :func:`rollout` of (static
 ``SimConfig``, per-trial batched model, parameters, trial keys, terrain codes, heights); the
 helpers :func:`terrain_batch` and :func:`batch_model` make its inputs and :func:`simulate`
-chains the three. :class:`Simulator` is a thin wrapper that compiles ``simulate`` once per
-robot shape, runs CPU sub-batches and returns numpy arrays.
+chains the three. ``sim/simulator.py``'s :class:`Simulator` is a thin wrapper that
+compiles them once per robot shape, runs CPU sub-batches and time blocks and returns numpy arrays.
 
 Layout: ``jit(scan over samples(scan over steps(vmap over trials(step))))``. The trial axis is
 inside the time loop because on CPU the other nesting is pathologically slow (NOTES 3); on GPU
@@ -25,13 +25,10 @@ Divergence: after every physics step a trial whose qpos/qvel is not finite or wh
 from __future__ import annotations
 
 import functools
-from types import SimpleNamespace
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-import mujoco
-import numpy as np
 
 from segwalk_mjx.control import fsm
 from segwalk_mjx.control.initial import sample_initial_phases
@@ -49,7 +46,6 @@ CPU_BATCH_BLOCK = 8  # trials per vmapped sub-batch on CPU (see auto_batch_block
 # jaxlib 0.10-0.11 splits a batched CPU LAPACK call over the intra-op thread pool once batch x
 # flops reaches this, and the calling pool thread then blocks until the pieces are done.
 LAPACK_PARALLEL_WORK = 200_000
-DEFAULT_SIM_CONFIG = SimConfig()
 
 
 def auto_batch_block(platform: str, nv: int) -> int:
@@ -167,6 +163,43 @@ def initial_states(
     )
 
 
+def start(
+    cfg: SimConfig, batched_model: mjx.Model, params: ControllerParams, trial_keys, terrain_codes, heights, nan_mask
+) -> TrialState:
+    """The ``TrialState`` batch a rollout starts from (arguments as :func:`rollout`)."""
+    st = initial_states(cfg, batched_model, params, trial_keys, terrain_codes, heights)
+    nan_vel = jnp.where(nan_mask[:, None], jnp.nan, st.data.qvel)
+    return st._replace(data=st.data.replace(qvel=nan_vel))
+
+
+def advance(
+    cfg: SimConfig, batched_model: mjx.Model, params: ControllerParams, heights, st: TrialState, first_sample, n_samples
+) -> tuple[Observation, TrialState]:
+    """Simulate ``n_samples`` (static) observation samples from ``st``, the first being sample
+    number ``first_sample`` (traced int32; it numbers the divergence steps) of the trial.
+
+    Returns (observations with leading axes (B, n_samples), TrialState after them). Chained
+    from :func:`start`, blocks of any length give the steps of one :func:`rollout`.
+    """
+    axes = batched_axes(batched_model, cfg.per_trial_physics)
+    delays = jax.vmap(lambda p: delays_in_steps(p, cfg.control_dt))(params)
+    step_b = jax.vmap(functools.partial(_control_and_step, cfg), in_axes=(axes, 0, 0, 0, None))
+    observe_b = jax.vmap(functools.partial(_observe, cfg))
+    n_ctrl = cfg.obs_every // cfg.control_decimation
+
+    def sample(st, sample_index):
+        def one(st, j):
+            step_index = (sample_index * n_ctrl + j) * cfg.control_decimation
+            return step_b(batched_model, st, params, delays, step_index), None
+
+        st, _ = jax.lax.scan(one, st, jnp.arange(n_ctrl))
+        return st, observe_b(st, heights)
+
+    st, obs = jax.lax.scan(sample, st, first_sample + jnp.arange(n_samples))
+    obs = jax.tree_util.tree_map(lambda x: jnp.swapaxes(x, 0, 1), obs)
+    return obs, st
+
+
 def rollout(
     cfg: SimConfig, batched_model: mjx.Model, params: ControllerParams, trial_keys, terrain_codes, heights, nan_mask
 ) -> tuple[Observation, TrialState]:
@@ -184,26 +217,8 @@ def rollout(
     Returns:
         (observations with leading axes (B, T), final TrialState with leading axis B).
     """
-    axes = batched_axes(batched_model, cfg.per_trial_physics)
-    st = initial_states(cfg, batched_model, params, trial_keys, terrain_codes, heights)
-    nan_vel = jnp.where(nan_mask[:, None], jnp.nan, st.data.qvel)
-    st = st._replace(data=st.data.replace(qvel=nan_vel))
-    delays = jax.vmap(lambda p: delays_in_steps(p, cfg.control_dt))(params)
-    step_b = jax.vmap(functools.partial(_control_and_step, cfg), in_axes=(axes, 0, 0, 0, None))
-    observe_b = jax.vmap(functools.partial(_observe, cfg))
-    n_ctrl = cfg.obs_every // cfg.control_decimation
-
-    def sample(st, sample_index):
-        def one(st, j):
-            step_index = (sample_index * n_ctrl + j) * cfg.control_decimation
-            return step_b(batched_model, st, params, delays, step_index), None
-
-        st, _ = jax.lax.scan(one, st, jnp.arange(n_ctrl))
-        return st, observe_b(st, heights)
-
-    st, obs = jax.lax.scan(sample, st, jnp.arange(cfg.n_samples))
-    obs = jax.tree_util.tree_map(lambda x: jnp.swapaxes(x, 0, 1), obs)
-    return obs, st
+    st = start(cfg, batched_model, params, trial_keys, terrain_codes, heights, nan_mask)
+    return advance(cfg, batched_model, params, heights, st, jnp.int32(0), cfg.n_samples)
 
 
 def simulate(cfg: SimConfig, model: mjx.Model, trial_keys, params: ControllerParams, terrain_codes, nan_mask):
@@ -293,158 +308,28 @@ def _observe(cfg: SimConfig, st: TrialState, heights) -> Observation:
     )
 
 
-class Simulator:
-    """Compiles :func:`simulate` for one robot shape once; call ``rollout`` with any batch of trials.
-
-    Attributes: ``cfg`` (SimConfig), ``mj_model`` (MjModel), ``mx`` (its mjx.Model), ``index``
-    (ModelIndex), ``batch_block`` (trials per CPU sub-batch, 0: the whole batch at once).
-    """
-
-    def __init__(self, cfg: SimConfig = DEFAULT_SIM_CONFIG, batch_block: int | None = None):
-        self.cfg = cfg
-        if cfg.per_trial_physics:
-            physical.check_base_robot(cfg.robot)
-        self.mj_model: mujoco.MjModel = build_model(cfg.robot)
-        self.index = ModelIndex.from_model(self.mj_model, cfg.robot.n_segments)
-        if batch_block is None:
-            batch_block = auto_batch_block(jax.default_backend(), self.mj_model.nv)
-        if batch_block < 0:
-            raise ValueError(f"batch_block={batch_block} must be >= 0 (0: the whole batch at once)")
-        self.batch_block = int(batch_block)
-        self.mx = mjx.put_model(self.mj_model)
-        # The model is closed over, not passed: its arrays are constants of the compiled program.
-        self._rollout = jax.jit(functools.partial(simulate, cfg, self.mx))
-        self._initial = jax.jit(functools.partial(_initial_states_from_keys, cfg, self.mx))
-
-    # ---- public ---------------------------------------------------------------------------
-    def rollout(self, trial_keys, params: ControllerParams, terrain_codes, nan_mask=None, devices=None) -> dict:
-        """Run a batch of trials.
-
-        Args:
-            trial_keys: (B,) typed JAX keys, one per trial (``fold_in(root, trial_id)``).
-            params: ControllerParams with fields of shape (B,) (or scalars, broadcast).
-            terrain_codes: (B,) int32 terrain codes (``terrain.TERRAIN_CODES``).
-            nan_mask: optional (B,) bool; those trials start with NaN velocities (for testing
-                divergence handling).
-            devices: optional list of JAX devices. One device: the batch runs there (on CPU in
-                sub-batches of ``batch_block``). Several: the batch is split over them with
-                its trial axis sharded (B a multiple of their number; no sub-batches), and a
-                trial's numbers may then differ from a one-device run in the last bits (the
-                per-device batch compiles differently). The sweep engine never does this: it
-                gives each device whole chunks.
-        Returns:
-            dict of numpy arrays: every Observation field with leading axes (B, T), plus
-            ``time`` (T,) s, ``diverged`` (B,) bool, ``diverged_step`` (B,) int32 (-1: never),
-            ``diverged_series`` (B, T) bool.
-        """
-        return self.collect(self.launch(trial_keys, params, terrain_codes, nan_mask, devices))
-
-    def launch(self, trial_keys, params: ControllerParams, terrain_codes, nan_mask=None, devices=None):
-        """Start a rollout asynchronously (arguments as ``rollout``); ``collect`` waits for it."""
-        b = len(terrain_codes)
-        if nan_mask is None:
-            nan_mask = np.zeros(b, bool)
-        if not self.cfg.per_trial_physics:
-            physical.check_params_match_robot(params, self.cfg.robot)
-        block = self.batch_block
-        if block and (devices is None or len(devices) == 1):
-            return self._launch_blocks(trial_keys, params, terrain_codes, nan_mask, devices)
-        params = ControllerParams(*[jnp.asarray(np.broadcast_to(v, (b,)), jnp.float32) for v in params])
-        args = (trial_keys, params, jnp.asarray(terrain_codes, jnp.int32), jnp.asarray(nan_mask))
-        if devices is not None and len(devices) > 1:
-            args = shard_trials(args, devices)
-        elif devices is not None:
-            args = jax.device_put(args, devices[0])
-        return self._rollout(*args)
-
-    def _launch_blocks(self, trial_keys, params, terrain_codes, nan_mask, devices):
-        """One compiled rollout of ``batch_block`` trials, dispatched once per sub-batch (the last
-        padded by repeating its last trial): a trial is computed by the same program whatever
-        the batch it came in, and any batch size reuses that one compilation."""
-        b, block = len(terrain_codes), self.batch_block
-        take = np.minimum(np.arange(-(-b // block) * block), b - 1).reshape(-1, block)
-        key_data = np.asarray(jax.random.key_data(trial_keys))
-        impl = jax.random.key_impl(trial_keys)
-        params = [np.asarray(np.broadcast_to(v, (b,)), np.float32) for v in params]
-        codes, mask = np.asarray(terrain_codes, np.int32), np.asarray(nan_mask, bool)
-        device = devices[0] if devices else None
-        parts = []
-        for idx in take:
-            args = (key_data[idx], ControllerParams(*[v[idx] for v in params]), codes[idx], mask[idx])
-            args = jax.device_put(args, device)
-            parts.append(self._rollout(jax.random.wrap_key_data(args[0], impl=impl), *args[1:]))
-        return _Blocks(parts, b)
-
-    def collect(self, launched) -> dict:
-        """Numpy results of a ``launch``ed rollout (blocks until it is done)."""
-        if isinstance(launched, _Blocks):
-            launched = launched.join()
-        obs, final = launched
-        out = {k: np.asarray(v) for k, v in obs._asdict().items() if v is not None}
-        out["time"] = (np.arange(self.cfg.n_samples) + 1) * self.cfg.sample_dt
-        out["diverged"] = np.asarray(final.diverged)
-        out["diverged_step"] = np.asarray(final.diverged_step)
-        out["diverged_series"] = np.asarray(obs.diverged)
-        return out
-
-    def compile_count(self) -> int:
-        """Number of compiled variants of the rollout so far (for recompile tests)."""
-        return self._rollout._cache_size()
-
-    def terrain(
-        self,
-        trial_keys,
-        terrain_codes,
-        rough_z_scale=terrain.ROUGH_Z_SCALE,
-        rough_corr_length=terrain.ROUGH_CORR_LENGTH,
-    ) -> jax.Array:
-        """Per-trial heights (m), shape (B, nrow, ncol), exactly as the rollout draws them.
-
-        ``rough_z_scale``, ``rough_corr_length``: scalar or (B,) m, the trials' ControllerParams fields.
-        """
-        return terrain_batch(self.cfg.robot.grid, trial_keys, terrain_codes, rough_z_scale, rough_corr_length)
-
-    def initial_states(self, trial_keys, params: ControllerParams, terrain_codes) -> TrialState:
-        """Initial TrialState batch, exactly as the rollout starts (for oracle tests against CPU MuJoCo)."""
-        b = len(terrain_codes)
-        params = ControllerParams(*[jnp.asarray(np.broadcast_to(v, (b,)), jnp.float32) for v in params])
-        return self._initial(trial_keys, params, jnp.asarray(terrain_codes, jnp.int32))
-
-
-def _initial_states_from_keys(cfg: SimConfig, model: mjx.Model, trial_keys, params, terrain_codes) -> TrialState:
+def simulate_start(cfg: SimConfig, model: mjx.Model, trial_keys, params: ControllerParams, terrain_codes, nan_mask):
+    """The first state of :func:`simulate` (arguments as there)."""
     heights = terrain_batch(cfg.robot.grid, trial_keys, terrain_codes, params.rough_z_scale, params.rough_corr_length)
     mb = batch_model(model, cfg, heights, terrain_codes, params)
-    return initial_states(cfg, mb, params, trial_keys, terrain_codes, heights)
+    return start(cfg, mb, params, trial_keys, terrain_codes, heights, nan_mask)
 
 
-class _Blocks(NamedTuple):
-    """Rollouts of the sub-batches of one launch, in order; ``join`` waits for them."""
-
-    parts: list
-    size: int  # real trials (the rest of the last sub-batch is padding)
-
-    def join(self):
-        def cat(arrays):
-            return None if arrays[0] is None else np.concatenate([np.asarray(a) for a in arrays])[: self.size]
-
-        obs = Observation(*[cat(field) for field in zip(*[o for o, _ in self.parts], strict=True)])
-        finals = [f for _, f in self.parts]
-        final = SimpleNamespace(
-            diverged=cat([f.diverged for f in finals]), diverged_step=cat([f.diverged_step for f in finals])
-        )
-        return obs, final
-
-
-def shard_trials(tree, devices):
-    """Place every array of ``tree`` with its leading (trial) axis split across ``devices``."""
-    from jax.sharding import Mesh, NamedSharding, PartitionSpec
-
-    mesh = Mesh(np.asarray(devices), ("trials",))
-    sharding = NamedSharding(mesh, PartitionSpec("trials"))
-    leaves = jax.tree_util.tree_leaves(tree)
-    if leaves and leaves[0].shape[0] % len(devices):
-        raise ValueError(f"batch of {leaves[0].shape[0]} trials does not split over {len(devices)} devices")
-    return jax.tree_util.tree_map(lambda x: jax.device_put(x, sharding), tree)
+def simulate_block(
+    cfg: SimConfig,
+    model: mjx.Model,
+    n_samples: int,
+    trial_keys,
+    params: ControllerParams,
+    terrain_codes,
+    st,
+    first_sample,
+):
+    """:func:`advance` of a :func:`simulate_start` state by ``n_samples`` (static) samples; the
+    terrain and batched model are rebuilt from the keys (cheap beside the physics steps)."""
+    heights = terrain_batch(cfg.robot.grid, trial_keys, terrain_codes, params.rough_z_scale, params.rough_corr_length)
+    mb = batch_model(model, cfg, heights, terrain_codes, params)
+    return advance(cfg, mb, params, heights, st, first_sample, n_samples)
 
 
 def trial_keys(root_seed: int, trial_ids) -> jax.Array:

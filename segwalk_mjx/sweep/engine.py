@@ -52,6 +52,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import importlib.metadata
+import math
 import os
 import platform
 import subprocess
@@ -252,14 +253,53 @@ def _configure_session(runtime: Runtime, sweep: Sweep, log) -> dict:
     return cluster.runtime_info(configure_runtime(ray_backend.driver_runtime(runtime), log=log))
 
 
-def get_simulator(cfg, batch_block: int | None = None):
-    """The process-wide Simulator of ``cfg`` (compiled once per shape and sub-batch size)."""
-    from segwalk_mjx.sim.rollout import Simulator
+def get_simulator(cfg, batch_block: int | None = None, time_block: int = 0):
+    """The process-wide Simulator of ``cfg`` (compiled once per shape, sub-batch and time block)."""
+    from segwalk_mjx.sim.simulator import Simulator
 
-    sim = _SIMULATORS.get((cfg, batch_block))
+    key = (cfg, batch_block, time_block)
+    sim = _SIMULATORS.get(key)
     if sim is None:
-        sim = _SIMULATORS[(cfg, batch_block)] = Simulator(cfg, batch_block=batch_block)
+        sim = _SIMULATORS[key] = Simulator(cfg, batch_block=batch_block, time_block=time_block)
     return sim
+
+
+# A common time block shorter than this: one compile per trial length instead (each block is a
+# dispatch; below a second of simulated time per dispatch the host loop would start to show).
+MIN_TIME_BLOCK_S = 1.0
+
+
+def time_block(sweep: Sweep, n_segments: int) -> int:
+    """Observation samples per compiled time block of the ``n_segments`` rollouts of ``sweep``.
+
+    Several trial lengths (e.g. the paper's 20 s, 45 s hill and 70 s stairs) share one compiled
+    block of their greatest common length, so a robot compiles once, not once per length
+    (compiling costs more than a chunk on a GPU: docs/BENCHMARKS.md). 0 (one compiled rollout of
+    the whole length) for a single length or a common block under ``MIN_TIME_BLOCK_S``.
+    """
+    configs = [sweep.sim_config(n, d) for n, d in sweep.group_keys() if n == n_segments]
+    counts = sorted({c.n_samples for c in configs})
+    if len(counts) < 2:
+        return 0
+    block = math.gcd(*counts)
+    return block if block * configs[0].sample_dt >= MIN_TIME_BLOCK_S else 0
+
+
+def time_blocks(sweep: Sweep) -> dict[str, int]:
+    """``time_block`` of every segment count of ``sweep`` (manifest keys are strings), for the
+    session record: on GPU a trial's last bits may depend on it, as on the batch size."""
+    return {str(n): time_block(sweep, n) for n in sweep.groups()}
+
+
+def group_simulator(sweep: Sweep, group: tuple[int, float], batch_block: int | None):
+    """The Simulator that runs the chunks of ``group`` (segment count, duration s): shared by
+    every duration of that segment count when they have a common time block."""
+    n_segments, duration = group
+    block = time_block(sweep, n_segments)
+    cfg = sweep.sim_config(n_segments, duration)
+    if block:  # the compiled programs do not depend on the duration: one key for all of them
+        cfg = dataclasses.replace(cfg, duration=block * cfg.sample_dt)
+    return get_simulator(cfg, batch_block, block)
 
 
 def batch_blocks(sweep: Sweep, platform: str | None, keep: dict | None = None) -> dict:
@@ -501,7 +541,10 @@ class _Run:
         codes = self.sweep.terrain_codes(padded)
         nan_mask = np.isin(padded, self.nan_ids)
         devices = None if device is None else [device]
-        return sim.launch(trial_keys(self.sweep.seed, padded), params, codes, nan_mask=nan_mask, devices=devices)
+        case = self.sweep.cases[int(ids[0]) // self.sweep.trials]  # a batch holds one group's trials
+        n_samples = self.sweep.sim_config(case.n_segments, case.duration_s).n_samples
+        keys = trial_keys(self.sweep.seed, padded)
+        return sim.launch(keys, params, codes, nan_mask=nan_mask, devices=devices, n_samples=n_samples)
 
     @staticmethod
     def collect(sim, launched, real: int) -> dict:
@@ -666,7 +709,7 @@ class _Run:
     def run_group(self, group: tuple[int, float], pending: list[Chunk]):
         """Run the pending chunks of one (segment count, duration) group on one compiled simulator."""
         sweep = self.sweep
-        sim = get_simulator(sweep.sim_config(*group), self.batch_block.get(str(group[0])))
+        sim = group_simulator(sweep, group, self.batch_block.get(str(group[0])))
         m = sweep.calibration_count
         pending_ids = set(int(t) for c in pending for t in c.trial_ids)
         case_ids = sorted(set(int(c) for ch in pending for c in sweep.case_of(ch.trial_ids)))
@@ -933,6 +976,7 @@ def run_sweep(
     runtime = runtime or Runtime()
     info = _configure_session(runtime, sweep, log)  # before creating anything: a missing GPU leaves no trace
     info["batch_block"] = batch_blocks(sweep, info.get("platform"))
+    info["time_block"] = time_blocks(sweep)
     info["runtime_settings"] = runtime_record(runtime, info)
     store.create()
     store.lock()
@@ -1117,6 +1161,7 @@ def resume_sweep(
             same_platform = (manifest.get("device") or {}).get("platform") == info.get("platform")
             kept = (manifest.get("runtime") or {}).get("batch_block") if same_platform else None
             info["batch_block"] = batch_blocks(sweep, info.get("platform"), kept)
+            info["time_block"] = time_blocks(sweep)
             before = manifest.get("results_depend_on")
             now = results_depend_on(info, package_versions())
             if before is not None and now != before:

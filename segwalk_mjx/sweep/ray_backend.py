@@ -7,7 +7,7 @@ exactly as in a local run (``_Run.record_chunk``, ``_Run.save_phaser``), so ``st
 
 Workers: one :class:`ChunkWorker` actor per GPU of the cluster (per CPU on a cluster without
 GPUs). An actor is a long-lived process, so the simulators it builds stay compiled in it
-(``get_simulator``'s process-wide cache): each worker compiles once per robot shape, however
+(``group_simulator``'s process-wide cache): each worker compiles once per robot shape, however
 many chunks it runs. Plain Ray tasks would not give that: a GPU task's process exits after one
 call by default, and which process runs a task is Ray's choice. The workers also use the JAX
 persistent compilation cache (``--cache-dir`` or the worker's ``$SEGWALK_CACHE_DIR``); on storage
@@ -49,7 +49,7 @@ from segwalk_mjx.sweep.engine import (
     _Run,
     configure_runtime,
     fit_phaser_arrays,
-    get_simulator,
+    group_simulator,
     package_versions,
 )
 
@@ -127,7 +127,7 @@ class ChunkWorker:
 
     @staticmethod
     def _sim(run: _WorkerRun, group):
-        return get_simulator(run.sweep.sim_config(*group), run.batch_block.get(str(group[0])))
+        return group_simulator(run.sweep, group, run.batch_block.get(str(group[0])))
 
     def run_chunk(self, job: dict, chunk_id: int, phasers: dict, fit_cases: list[int], raw: bool) -> dict:
         """Simulate chunk ``chunk_id``. ``raw``: return its observations (the driver summarises);

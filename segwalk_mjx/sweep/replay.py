@@ -82,7 +82,8 @@ def resimulate(trial: StoredTrial, seconds: float | None = None, record_qpos: bo
     Call ``configure_runtime(recorded_runtime(trial.manifest))`` first, before JAX starts.
     """
     from segwalk_mjx.control.params import PARAM_NAMES, ControllerParams
-    from segwalk_mjx.sim.rollout import Simulator, trial_keys
+    from segwalk_mjx.sim.rollout import trial_keys
+    from segwalk_mjx.sim.simulator import Simulator
 
     sweep = trial.sweep
     sim = Simulator(trial.sim_config(seconds, record_qpos), batch_block=trial.batch_block)
