@@ -6,9 +6,9 @@ from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parents[1] / "segwalk_mjx"
 MAX_LINES = 500
-# Split separately (their owners are changing them): the engine's runtime and provenance, the
-# sweep config's schema and planning. Remove an entry once its module is under the limit.
-ALLOWED_OVER = {"sweep/engine.py", "sweep/config.py"}
+# Split separately (its owner is changing it): the engine's runtime and provenance. Remove an
+# entry once its module is under the limit.
+ALLOWED_OVER = {"sweep/engine.py"}
 
 
 def module_lines() -> dict[str, int]:

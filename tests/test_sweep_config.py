@@ -362,7 +362,7 @@ def test_validate_of_the_largest_sweep_stays_small():
 
 
 def test_large_sweeps_check_uniform_ranges_at_their_ends():
-    from segwalk_mjx.sweep.config import MAX_TRIALS_DRAW_CHECK
+    from segwalk_mjx.sweep.trial_check import MAX_TRIALS_DRAW_CHECK
 
     big = {"sweep": {"trials": MAX_TRIALS_DRAW_CHECK + 1}}
     ok = make({**big, "params": {"psi_max": 0.6, "psi_thres": {"uniform": [0.3, 0.6]}}})  # draws are < 0.6

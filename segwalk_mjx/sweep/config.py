@@ -25,7 +25,6 @@ import hashlib
 import itertools
 import json
 import math
-import re
 import tomllib
 from pathlib import Path
 
@@ -35,15 +34,13 @@ from segwalk_mjx.control.params import PARAM_NAMES, PHYSICAL_PARAM_NAMES, Contro
 from segwalk_mjx.errors import ParameterError, SweepError, UserError  # re-exported: their old home
 from segwalk_mjx.model.builder import PhysicsConfig, RobotConfig
 from segwalk_mjx.sim.config import SimConfig
-from segwalk_mjx.sweep.schema import _PARAM_RANGES, SCHEMA_VERSION, ParamSpec, resolve_sweep
+from segwalk_mjx.sweep.schema import SCHEMA_VERSION, ParamSpec, resolve_sweep
+from segwalk_mjx.sweep.trial_check import check_trials
 from segwalk_mjx.terrain.kinds import TERRAIN_CODES, TERRAIN_NAMES
 
 MAX_TRIALS_TOTAL = 100_000_000
 # Every case is a Python object, a Phaser fit and a file; 100k cases take ~60 MB to plan.
 MAX_CASES = 100_000
-# Above this many trials, uniform parameters are checked on their ranges, not on every draw
-# (a draw costs ~20 us in Python; the range check is exact for the pairwise bounds of params).
-MAX_TRIALS_DRAW_CHECK = 100_000
 
 
 @dataclasses.dataclass(frozen=True)
@@ -179,6 +176,20 @@ class Sweep:
                 out[name] = self._case_grid[name][cases]
             else:
                 out[name] = draws[name]
+        return out
+
+    def fixed_params(self, trial_ids: np.ndarray) -> dict[str, np.ndarray]:
+        """Per-trial values of the fixed and grid parameters; uniform ones at their lower end."""
+        cases = trial_ids // self.trials
+        out = {}
+        for name in PARAM_NAMES:
+            p = self.params[name]
+            if p.kind == "grid":
+                out[name] = self._case_grid[name][cases]
+            elif name in self._case_fixed:
+                out[name] = self._case_fixed[name][cases]
+            else:
+                out[name] = np.full(len(trial_ids), p.values[0], dtype=np.float64)
         return out
 
     def trial_table(self, trial_ids) -> dict[str, np.ndarray]:
@@ -394,7 +405,7 @@ def sweep_from_dict(
     if errors:
         raise SweepError(errors)
     sweep = Sweep(resolved, specs, cases, dropped)
-    _check_trials(sweep, errors)
+    check_trials(sweep, errors)
     if errors:
         raise SweepError(errors)
     return sweep
@@ -442,90 +453,3 @@ def _expand_cases(resolved: dict, specs: dict[str, ParamSpec], errors: list[str]
                 cases.append(Case(cid, n, terrain, grid, cid * s["trials"], s["trials"], duration, fixed))
     dropped = (len(combos) - len(combos_kept)) * len(resolved["robot"]["segments"]) * len(resolved["terrain"]["kinds"])
     return cases, dropped
-
-
-_VALIDATE_MSG = re.compile(r"^(?P<name>\w+)=(?P<value>\S+)(?: \(trial (?P<trial>\d+)\))?(?P<rest>.*)$")
-
-
-def _check_trials(sweep: Sweep, errors: list[str]):
-    """``validate`` on the parameters of every resolved trial; one message per field.
-
-    Bounded in memory and time at any size: trials are checked in blocks; without uniform
-    parameters the first trial of a case stands for all of its trials; above
-    MAX_TRIALS_DRAW_CHECK trials, uniform parameters that enter a bound relative to another
-    parameter are checked at the ends of their ranges (their fixed bounds were checked already).
-    """
-    block = 65_536
-    found: dict[str, str] = {}
-    uniform = [p.name for p in sweep.params.values() if p.kind == "uniform"]
-    if not uniform or sweep.n_trials > MAX_TRIALS_DRAW_CHECK:
-        firsts = np.array([c.first_trial for c in sweep.cases], dtype=np.int64)
-        relative = {n for n, (lo, _, hi, _) in _PARAM_RANGES.items() if isinstance(lo, str) or isinstance(hi, str)}
-        relative |= {b.lstrip("-") for lo, _, hi, _ in _PARAM_RANGES.values() for b in (lo, hi) if isinstance(b, str)}
-        ends = [n for n in uniform if n in relative]
-        corners = np.array(list(itertools.product((0, 1), repeat=len(ends))), dtype=np.int64).reshape(
-            2 ** len(ends), -1
-        )
-        per = max(1, block // len(corners))
-        for start in range(0, len(firsts), per):
-            ids = np.repeat(firsts[start : start + per], len(corners))
-            values = _fixed_params(sweep, ids)
-            for j, name in enumerate(ends):
-                lo, hi = sweep.params[name].values
-                top = np.nextafter(hi, lo)  # a draw is in [lo, hi)
-                values[name] = np.where(np.tile(corners[:, j], len(ids) // len(corners)) == 1, top, lo)
-
-            def where(k, ids=ids):
-                tid = int(ids[k])
-                case = sweep.cases[tid // sweep.trials].describe()
-                return (
-                    f" (case {case[5:]}, a uniform parameter at an end of its range)"
-                    if ends
-                    else f" (trial_id {tid}, {case})"
-                )
-
-            _collect(values, where, found)
-    else:
-        for start in range(0, sweep.n_trials, block):
-            ids = np.arange(start, min(start + block, sweep.n_trials), dtype=np.int64)
-
-            def where(k, ids=ids):
-                tid = int(ids[k])
-                return f" (trial_id {tid}, {sweep.cases[tid // sweep.trials].describe()})"
-
-            _collect(sweep.trial_params(ids), where, found)
-    hint = ""
-    if not sweep.resolved["sweep"]["drop_invalid_cases"] and any(p.kind == "grid" for p in sweep.params.values()):
-        hint = "; set sweep.drop_invalid_cases = true to leave invalid grid combinations out"
-    for name in [*PARAM_NAMES, *sorted(set(found) - set(PARAM_NAMES))]:
-        if name in found:
-            errors.append(found[name] + hint if name in PARAM_NAMES else found[name])
-
-
-def _fixed_params(sweep: Sweep, trial_ids: np.ndarray) -> dict[str, np.ndarray]:
-    """Per-trial values of the fixed and grid parameters; uniform ones at their lower end."""
-    cases = trial_ids // sweep.trials
-    out = {}
-    for name in PARAM_NAMES:
-        p = sweep.params[name]
-        if p.kind == "grid":
-            out[name] = sweep._case_grid[name][cases]
-        elif name in sweep._case_fixed:
-            out[name] = sweep._case_fixed[name][cases]
-        else:
-            out[name] = np.full(len(trial_ids), p.values[0], dtype=np.float64)
-    return out
-
-
-def _collect(values: dict[str, np.ndarray], where, found: dict[str, str]):
-    """Validate one block of trials; keep the first message per field in ``found``."""
-    try:
-        validate(ControllerParams(**values))
-    except ParameterError as exc:
-        for part in str(exc).split("; "):
-            m = _VALIDATE_MSG.match(part)
-            if not m:
-                found.setdefault(f"~{part}", f"params: {part}")
-                continue
-            at = where(int(m["trial"])) if m["trial"] is not None else ""
-            found.setdefault(m["name"], f"params.{m['name']}={m['value']}{at}{m['rest']}")
