@@ -1,4 +1,5 @@
-"""Sweeps: TOML sweep files (``config``), results directories (``store``) and the engine.
+"""Sweeps: TOML sweep files (checked in ``schema``, planned in ``config``), results directories
+(``store``) and the engine.
 
 Typical use::
 
