@@ -37,7 +37,7 @@ def run_trials(cfg: SimConfig, terrain: str, n_trials: int, params: ControllerPa
     codes = np.full(n_trials, TERRAIN_CODES[terrain])
     keys = trial_keys(seed, np.arange(n_trials))
     st = sim.initial_states(keys, params, codes)
-    heights = np.asarray(sim.terrain(keys, codes, params.rough_z_scale, params.rough_corr_length))
+    heights = np.asarray(sim.terrain(keys, codes, params))
     runner = CpuReferenceRunner(cfg)
     gravity = 0.0 if terrain == "floating" else -dims.GRAVITY
     obs = []

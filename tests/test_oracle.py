@@ -70,7 +70,7 @@ def oracle():
     keys = trial_keys(SEED, np.arange(len(TERRAINS)))
     engine = sim.rollout(keys, params, codes)
     st = sim.initial_states(keys, params, codes)
-    heights = np.asarray(sim.terrain(keys, codes, params.rough_z_scale, params.rough_corr_length))
+    heights = np.asarray(sim.terrain(keys, codes, params))
     inits = [
         types.SimpleNamespace(
             qpos=np.asarray(st.data.qpos[b], np.float64),

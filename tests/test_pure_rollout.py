@@ -21,7 +21,7 @@ def test_caller_jitted_rollout_matches_the_simulator():
     params = ControllerParams(*[np.full(3, v, np.float32) for v in ControllerParams()])
     nan_mask = np.array([False, False, True])
 
-    heights = terrain_batch(cfg.robot.grid, keys, codes, params.rough_z_scale, params.rough_corr_length)
+    heights = terrain_batch(cfg.robot.grid, keys, codes, params)
     batched = batch_model(model, cfg, heights, codes, params)
     axes = batched_axes(model)
     assert axes.hfield_data == 0 and axes.opt.gravity == 0 and axes.body_mass is None

@@ -395,3 +395,15 @@ def test_sweep_file_not_utf8(tmp_path):
     with pytest.raises(UserError) as info:
         load_sweep(path)
     assert "is not UTF-8 text (byte 0xff at offset 16)" in info.value.messages[0]
+
+
+def test_terrain_shape_parameters_are_swept_and_checked():
+    sweep = sweep_from_dict(
+        {"terrain": {"kinds": ["hill", "stairs"]}, "params": {"hill_slope_deg": [8.0, 20.0], "stair_riser": 0.03}}
+    )
+    assert {c.grid["hill_slope_deg"] for c in sweep.cases} == {8.0, 20.0}
+    values = sweep.trial_params(np.arange(sweep.n_trials))
+    assert set(values["stair_riser"]) == {0.03}
+    messages = errors_of({"params": {"hill_slope_deg": 40.0, "stair_riser": 0.06}})
+    assert any("hill_slope_deg" in m and "[0, 35] degrees" in m for m in messages), messages
+    assert any("stair_riser" in m and "[0, 0.05] m" in m for m in messages), messages

@@ -107,3 +107,27 @@ def test_height_lookup_matches_grid():
     xs, ys = GRID.xs(), GRID.ys()
     for c, r in [(10, 20), (100, 60), (200, 5)]:
         assert float(terrain.height_at(h, xs[c], ys[r])) == pytest.approx(float(h[r, c]), abs=1e-6)
+
+
+def test_hill_slope_and_stair_riser_are_per_trial_terrain_parameters():
+    """The difficulty knobs: traced per trial (one compiled generator), each shaping its own trial,
+    and the paper's values give the paper's terrain bit for bit."""
+    gen = jax.jit(
+        jax.vmap(lambda k, c, s, r: terrain.terrain_heights(k, c, GRID, hill_slope_deg=s, stair_riser=r))
+    )
+    keys = jax.vmap(jax.random.key)(np.array([3, 3, 5, 5]))
+    codes = np.array([terrain.HILL, terrain.HILL, terrain.STAIRS, terrain.STAIRS])
+    slopes = np.array([13.3, 25.0, 13.3, 13.3], np.float32)
+    risers = np.array([0.04, 0.04, 0.04, 0.025], np.float32)
+    h = np.asarray(gen(keys, codes, slopes, risers))[:, GRID.nrow // 2]
+    # Compiled like the rollout compiles them (eager and jitted differ in the last bit anyway).
+    paper = jax.jit(jax.vmap(lambda k, c: terrain.terrain_heights(k, c, GRID)))(keys, codes)
+    np.testing.assert_array_equal(h[[0, 2]], np.asarray(paper)[[0, 2], GRID.nrow // 2])
+    steep = np.degrees(np.arctan(np.diff(h[1]) / GRID.cell))
+    assert steep.max() == pytest.approx(25.0, abs=0.6) and steep.min() == pytest.approx(-25.0, abs=0.6)
+    assert h[1].max() == pytest.approx(terrain.hill_peak(25.0), abs=2e-3)
+    jumps = np.diff(h[3])
+    np.testing.assert_allclose(jumps[np.abs(jumps) > 1e-4][:10], 0.025, atol=1e-6)
+    assert h[3].max() == pytest.approx(0.25, abs=1e-6)
+    # Their largest values still fit the heightfield's elevation range.
+    assert terrain.hill_peak(35.0) < GRID.z_max and 10 * 0.05 <= GRID.z_max + 1e-12

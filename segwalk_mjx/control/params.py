@@ -15,7 +15,7 @@ import numpy as np
 
 from segwalk_mjx.errors import ParameterError  # re-exported: its old home
 from segwalk_mjx.model import dims
-from segwalk_mjx.terrain.kinds import ROUGH_Z_SCALE
+from segwalk_mjx.terrain.kinds import HILL_MAX_SLOPE_DEG, ROUGH_Z_SCALE
 
 
 class ControllerParams(NamedTuple):
@@ -34,11 +34,13 @@ class ControllerParams(NamedTuple):
     contact_threshold: object = 0.5  # N, foot touch force that counts as contact (reconstruction)
     fall_reach_tol: object = 0.05  # rad, FALL also ends when roll <= phi_down + this (reconstruction)
     head_sync_delay: object = 0.2  # s, the head (no one in front) leaves SYNC after this (reconstruction)
-    # Per-trial terrain knob carried here so that sweeps treat it like any parameter.
+    # Per-trial terrain knobs carried here so that sweeps treat them like any parameter.
     rough_z_scale: object = ROUGH_Z_SCALE  # m, peak-to-peak height of rough terrain (terrain.generators docstring)
     rough_corr_length: object = (
         dims.SEGMENT_SPACING
     )  # m, rough terrain correlation length ("frequency ~ segment length")
+    hill_slope_deg: object = HILL_MAX_SLOPE_DEG  # degrees, the hill's steepest slope, up and down (paper: 13.3)
+    stair_riser: object = dims.STAIR_RISER  # m, height of each of the 10 steps up and 10 down (paper: 0.04)
     # Physical parameters, written per trial into the batched mjx.Model (sim/physical.py); the
     # defaults are what model/builder.py bakes into RobotConfig(), so a sweep that names none
     # of them simulates the robot it always did (docs/MODEL.md, "Per-trial physical parameters").
@@ -70,6 +72,8 @@ _RANGES = {
     "head_sync_delay": (0.0, False, 10.0, False),
     "rough_z_scale": (0.0, False, 0.5, False),
     "rough_corr_length": (0.025, False, 2.0, False),
+    "hill_slope_deg": (0.0, False, 35.0, False),
+    "stair_riser": (0.0, False, 0.05, False),
     "foot_friction": (0.0, False, 5.0, False),
     "servo_kp": (0.0, True, 200.0, False),
     "servo_kv": (0.0, False, 2.0, False),
@@ -85,6 +89,8 @@ _RANGES = {
 # a servo on its 0.004 kg m^2 armature stays below sqrt(200 / 0.004) dt = 0.45, a compliant hinge
 # on 1e-4 kg m^2 below sqrt(20 / 1e-4) dt = 0.9, and kv dt / I below 1; the torque limit stays
 # within twice the MX-64's 7.3 N m, the payload within 10 kg (about 20 segment masses).
+# Terrain bounds: the heightfield's elevation range (TerrainGrid.z_max = 0.5 m) must hold the
+# hill top (HILL_LENGTH tan(35 deg) / 4 = 0.42 m) and the ten risers (10 x 0.05 m).
 
 RANGE_TEXT = {
     "psi_max": "(0, 0.6] rad",
@@ -102,6 +108,8 @@ RANGE_TEXT = {
     "head_sync_delay": "[0, 10] s",
     "rough_z_scale": "[0, 0.5] m",
     "rough_corr_length": "[0.025, 2] m (one grid cell and up)",
+    "hill_slope_deg": "[0, 35] degrees",
+    "stair_riser": "[0, 0.05] m",
     "foot_friction": "[0, 5]",
     "servo_kp": "(0, 200] N m/rad",
     "servo_kv": "[0, 2] N m s/rad",
@@ -110,6 +118,9 @@ RANGE_TEXT = {
     "backbone_stiffness": "[0, 200] N m/rad",
     "payload_kg": "[0, 10] kg",
 }
+# Terrain shape per trial (terrain/generators.py); with rough_z_scale and rough_corr_length the
+# knobs of the terrain difficulty curves.
+TERRAIN_SHAPE_PARAM_NAMES = ("hill_slope_deg", "stair_riser")
 PHYSICAL_PARAM_NAMES = (
     "foot_friction",
     "servo_kp",

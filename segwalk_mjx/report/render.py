@@ -46,7 +46,7 @@ def simulate_for_video(
     codes = np.array([TERRAIN_CODES[terrain_name]])
     params = params or ControllerParams()
     out = sim.rollout(keys, params, codes)
-    heights = np.asarray(sim.terrain(keys, codes, params.rough_z_scale, params.rough_corr_length))[0]
+    heights = np.asarray(sim.terrain(keys, codes, params))[0]
     obs = {k: (v[0] if k != "time" else v) for k, v in out.items()}
     return sim, obs, heights
 

@@ -112,17 +112,21 @@ def batched_axes(model: mjx.Model, per_trial_physics: bool = False):
     return jax.tree_util.tree_map(lambda _: None, model).tree_replace(dict.fromkeys(fields, 0))
 
 
-def terrain_batch(grid, trial_keys, terrain_codes, rough_z_scale, rough_corr_length) -> jax.Array:
+TERRAIN_SHAPE_FIELDS = ("rough_z_scale", "rough_corr_length", "hill_slope_deg", "stair_riser")
+
+
+def terrain_batch(grid, trial_keys, terrain_codes, params: ControllerParams) -> jax.Array:
     """Per-trial terrain heights (m), shape (B, nrow, ncol), drawn from each trial's key.
 
     ``trial_keys``: (B,) typed keys; ``terrain_codes``: (B,) int (``terrain.TERRAIN_CODES``);
-    ``rough_z_scale``, ``rough_corr_length``: scalar or (B,) m.
+    ``params``: the trials' ControllerParams (scalar or (B,) fields); its terrain fields
+    (``TERRAIN_SHAPE_FIELDS``: rough height and correlation length, hill slope, stair riser)
+    shape each trial's terrain.
     """
     keys = jax.vmap(lambda k: jax.random.fold_in(k, STREAM_TERRAIN))(trial_keys)
     codes = jnp.asarray(terrain_codes)
-    scale = jnp.broadcast_to(jnp.asarray(rough_z_scale, jnp.float32), codes.shape)
-    corr = jnp.broadcast_to(jnp.asarray(rough_corr_length, jnp.float32), codes.shape)
-    return jax.vmap(lambda k, c, z, ell: terrain.terrain_heights(k, c, grid, z, ell))(keys, codes, scale, corr)
+    shape = [jnp.broadcast_to(jnp.asarray(getattr(params, f), jnp.float32), codes.shape) for f in TERRAIN_SHAPE_FIELDS]
+    return jax.vmap(lambda k, c, *s: terrain.terrain_heights(k, c, grid, *s))(keys, codes, *shape)
 
 
 def batch_model(model: mjx.Model, cfg: SimConfig, heights, terrain_codes, params: ControllerParams) -> mjx.Model:
@@ -226,7 +230,7 @@ def simulate(cfg: SimConfig, model: mjx.Model, trial_keys, params: ControllerPar
 
     ``model``: ``mjx.put_model(build_model(cfg.robot))``; other arguments as :func:`rollout`.
     """
-    heights = terrain_batch(cfg.robot.grid, trial_keys, terrain_codes, params.rough_z_scale, params.rough_corr_length)
+    heights = terrain_batch(cfg.robot.grid, trial_keys, terrain_codes, params)
     return rollout(
         cfg,
         batch_model(model, cfg, heights, terrain_codes, params),
@@ -310,7 +314,7 @@ def _observe(cfg: SimConfig, st: TrialState, heights) -> Observation:
 
 def simulate_start(cfg: SimConfig, model: mjx.Model, trial_keys, params: ControllerParams, terrain_codes, nan_mask):
     """The first state of :func:`simulate` (arguments as there)."""
-    heights = terrain_batch(cfg.robot.grid, trial_keys, terrain_codes, params.rough_z_scale, params.rough_corr_length)
+    heights = terrain_batch(cfg.robot.grid, trial_keys, terrain_codes, params)
     mb = batch_model(model, cfg, heights, terrain_codes, params)
     return start(cfg, mb, params, trial_keys, terrain_codes, heights, nan_mask)
 
@@ -327,7 +331,7 @@ def simulate_block(
 ):
     """:func:`advance` of a :func:`simulate_start` state by ``n_samples`` (static) samples; the
     terrain and batched model are rebuilt from the keys (cheap beside the physics steps)."""
-    heights = terrain_batch(cfg.robot.grid, trial_keys, terrain_codes, params.rough_z_scale, params.rough_corr_length)
+    heights = terrain_batch(cfg.robot.grid, trial_keys, terrain_codes, params)
     mb = batch_model(model, cfg, heights, terrain_codes, params)
     return advance(cfg, mb, params, heights, st, first_sample, n_samples)
 

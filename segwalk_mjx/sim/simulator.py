@@ -32,7 +32,6 @@ from segwalk_mjx.sim.rollout import (
     simulate_start,
     terrain_batch,
 )
-from segwalk_mjx.terrain import generators as terrain
 
 DEFAULT_SIM_CONFIG = SimConfig()
 
@@ -172,18 +171,13 @@ class Simulator:
         """Number of compiled variants of the rollout so far (for recompile tests)."""
         return self._rollout._cache_size() + self._start._cache_size() + self._block._cache_size()
 
-    def terrain(
-        self,
-        trial_keys,
-        terrain_codes,
-        rough_z_scale=terrain.ROUGH_Z_SCALE,
-        rough_corr_length=terrain.ROUGH_CORR_LENGTH,
-    ) -> jax.Array:
+    def terrain(self, trial_keys, terrain_codes, params: ControllerParams | None = None) -> jax.Array:
         """Per-trial heights (m), shape (B, nrow, ncol), exactly as the rollout draws them.
 
-        ``rough_z_scale``, ``rough_corr_length``: scalar or (B,) m, the trials' ControllerParams fields.
+        ``params``: the trials' ControllerParams (scalar or (B,) fields; its terrain fields
+        count; None: the defaults).
         """
-        return terrain_batch(self.cfg.robot.grid, trial_keys, terrain_codes, rough_z_scale, rough_corr_length)
+        return terrain_batch(self.cfg.robot.grid, trial_keys, terrain_codes, params or ControllerParams())
 
     def initial_states(self, trial_keys, params: ControllerParams, terrain_codes) -> TrialState:
         """Initial TrialState batch, exactly as the rollout starts (for oracle tests against CPU MuJoCo)."""
@@ -193,7 +187,7 @@ class Simulator:
 
 
 def _initial_states_from_keys(cfg: SimConfig, model: mjx.Model, trial_keys, params, terrain_codes) -> TrialState:
-    heights = terrain_batch(cfg.robot.grid, trial_keys, terrain_codes, params.rough_z_scale, params.rough_corr_length)
+    heights = terrain_batch(cfg.robot.grid, trial_keys, terrain_codes, params)
     mb = batch_model(model, cfg, heights, terrain_codes, params)
     return initial_states(cfg, mb, params, trial_keys, terrain_codes, heights)
 

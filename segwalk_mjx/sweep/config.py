@@ -30,7 +30,13 @@ from pathlib import Path
 
 import numpy as np
 
-from segwalk_mjx.control.params import PARAM_NAMES, PHYSICAL_PARAM_NAMES, ControllerParams, validate
+from segwalk_mjx.control.params import (
+    PARAM_NAMES,
+    PHYSICAL_PARAM_NAMES,
+    TERRAIN_SHAPE_PARAM_NAMES,
+    ControllerParams,
+    validate,
+)
 from segwalk_mjx.errors import ParameterError, SweepError, UserError  # re-exported: their old home
 from segwalk_mjx.model.builder import PhysicsConfig, RobotConfig
 from segwalk_mjx.sim.config import SimConfig
@@ -350,7 +356,8 @@ def sweep_hash(resolved: dict) -> str:
 def _without_later_defaults(resolved: dict) -> dict:
     """``resolved`` less the keys added to the schema later that hold their defaults, so that a
     sweep made before a key existed keeps its hash (and its results directory stays resumable)."""
-    later = {"terrain": {"params": {}}, "params": _physical_defaults(resolved)}
+    shapes = {name: getattr(ControllerParams(), name) for name in TERRAIN_SHAPE_PARAM_NAMES}
+    later = {"terrain": {"params": {}}, "params": {**_physical_defaults(resolved), **shapes}}
     out = dict(resolved)
     for section, defaults in later.items():
         if section in out:

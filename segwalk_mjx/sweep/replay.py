@@ -99,5 +99,5 @@ def resimulate(trial: StoredTrial, seconds: float | None = None, record_qpos: bo
     out = sim.rollout(keys, params, codes)
     row = int(np.flatnonzero(ids == trial.trial_id)[0])
     obs = {k: (v if k == "time" else v[row]) for k, v in out.items()}
-    heights = np.asarray(sim.terrain(keys, codes, params.rough_z_scale, params.rough_corr_length))[row]
+    heights = np.asarray(sim.terrain(keys, codes, params))[row]
     return sim, obs, heights

@@ -28,7 +28,8 @@ defaults are listed. Unknown sections or keys are errors.
 ``[params]``
     Any ``ControllerParams`` field, the physical ones included (``foot_friction``, ``servo_kp``,
     ``servo_kv``, ``torque_limit``, ``flex_stiffness``, ``backbone_stiffness``, ``payload_kg``:
-    per trial without recompiling; docs/MODEL.md); unnamed fields keep their defaults, and the
+    per trial without recompiling; docs/MODEL.md) and the terrain shape ones (``rough_z_scale``,
+    ``rough_corr_length``, ``hill_slope_deg``, ``stair_riser``); unnamed fields keep their defaults, and the
     default of ``foot_friction`` is ``physics.friction``. A value is one of
     ``0.5`` (fixed), ``[0.1, 0.2]`` (grid axis), ``{range = [lo, hi], n = K}`` (grid axis of K
     evenly spaced values, ends included) or ``{uniform = [lo, hi]}`` (drawn per trial).
@@ -412,5 +413,3 @@ def _check_terrain_params(resolved: dict, errors: list[str]):
             messages: list[str] = []
             _parse_param(name, v, True, messages)
             errors.extend(m.replace(f"params.{name}=", f"{where}.{name}=", 1) for m in messages)
-
-

@@ -97,27 +97,38 @@ def rough(
     return (field - lo) / (hi - lo) * z_scale
 
 
-def hill(key: jax.Array, grid: TerrainGrid = DEFAULT_GRID, max_slope_deg: float = HILL_MAX_SLOPE_DEG) -> jax.Array:
+def hill(key: jax.Array, grid: TerrainGrid = DEFAULT_GRID, max_slope_deg=HILL_MAX_SLOPE_DEG) -> jax.Array:
     """Smooth hill heights (m), shape (nrow, ncol), starting at a foot drawn in [HILL_START, +START_SPREAD] m.
 
     Four quadratic pieces with the slope running linearly 0 -> +max -> 0 (top) -> -max -> 0 over
     ``HILL_LENGTH``: no kinks, slopes from -13.3 to +13.3 degrees (paper), height
-    HILL_LENGTH tan(13.3 deg) / 4.
+    HILL_LENGTH tan(13.3 deg) / 4. ``max_slope_deg`` (degrees) may be traced (a per-trial parameter).
     """
     x, _ = _mesh(grid)
     start = HILL_START + jax.random.uniform(key, (), minval=0.0, maxval=START_SPREAD)
     return hill_profile(x - start, max_slope_deg)
 
 
-def hill_profile(u, max_slope_deg: float = HILL_MAX_SLOPE_DEG):
-    """Hill height (m) at distance ``u`` (m) past its foot; 0 outside [0, HILL_LENGTH]."""
+def hill_profile(u, max_slope_deg=HILL_MAX_SLOPE_DEG):
+    """Hill height (m) at distance ``u`` (m) past its foot; 0 outside [0, HILL_LENGTH].
+
+    ``max_slope_deg`` may be traced. The paper's slope takes the constant-slope arithmetic
+    (partly in float64), so the default hill is bit for bit the one of the fixed-slope generator.
+    """
+    slope = jnp.asarray(max_slope_deg, jnp.float32)
+    swept = _hill_pieces(u, jnp.tan(jnp.deg2rad(slope)))
+    paper = _hill_pieces(u, math.tan(math.radians(HILL_MAX_SLOPE_DEG)))
+    return jnp.where(slope == np.float32(HILL_MAX_SLOPE_DEG), paper, swept).astype(jnp.float32)
+
+
+def _hill_pieces(u, m):
+    """The four quadratic pieces for the steepest slope ``m`` (rise over run)."""
     q = HILL_LENGTH / 4.0  # length of each quadratic piece
-    m = math.tan(math.radians(max_slope_deg))
     a = jnp.clip(u, 0.0, HILL_LENGTH)
     a = jnp.minimum(a, HILL_LENGTH - a)  # symmetric about the top
     rising = m * a**2 / (2 * q)  # slope grows linearly to m at a = q
     cresting = m * q / 2 + m * (a - q) - m * (a - q) ** 2 / (2 * q)  # slope falls back to 0 at the top
-    return jnp.where(a < q, rising, cresting).astype(jnp.float32)
+    return jnp.where(a < q, rising, cresting)
 
 
 def hill_peak(max_slope_deg: float = HILL_MAX_SLOPE_DEG) -> float:
@@ -125,15 +136,17 @@ def hill_peak(max_slope_deg: float = HILL_MAX_SLOPE_DEG) -> float:
     return HILL_LENGTH * math.tan(math.radians(max_slope_deg)) / 4.0
 
 
-def stairs(key: jax.Array, grid: TerrainGrid = DEFAULT_GRID) -> jax.Array:
-    """Stair heights (m), shape (nrow, ncol); the first riser is drawn in [STAIR_START, +START_SPREAD] m."""
+def stairs(key: jax.Array, grid: TerrainGrid = DEFAULT_GRID, riser=STAIR_RISER) -> jax.Array:
+    """Stair heights (m), shape (nrow, ncol); the first riser is drawn in [STAIR_START, +START_SPREAD] m.
+
+    ``riser`` (m, may be traced): the height of each of the STAIR_COUNT steps up and down."""
     x, _ = _mesh(grid)
     start = STAIR_START + jax.random.uniform(key, (), minval=0.0, maxval=START_SPREAD)
     k = jnp.floor((x - start) / STAIR_TREAD)  # tread index, 0 = first raised tread
     up = jnp.clip(k + 1, 0, STAIR_COUNT)
     down = jnp.clip(2 * STAIR_COUNT - k, 0, STAIR_COUNT)  # tread STAIR_COUNT is the landing
     steps = jnp.where(x < start, 0.0, jnp.minimum(up, down))
-    return (steps * STAIR_RISER).astype(jnp.float32)
+    return (steps * jnp.asarray(riser, jnp.float32)).astype(jnp.float32)
 
 
 def terrain_heights(
@@ -142,13 +155,22 @@ def terrain_heights(
     grid: TerrainGrid = DEFAULT_GRID,
     rough_z_scale=ROUGH_Z_SCALE,
     rough_corr_length=ROUGH_CORR_LENGTH,
+    hill_slope_deg=HILL_MAX_SLOPE_DEG,
+    stair_riser=STAIR_RISER,
 ) -> jax.Array:
     """Heights (m), shape (nrow, ncol), of terrain ``code`` (traced int is fine: all kinds are
     generated and one is selected, so a batch may mix kinds in one compiled call).
-    ``rough_z_scale`` and ``rough_corr_length`` (m, may be traced) set the rough terrain's
-    peak-to-peak height and correlation length."""
+    ``rough_z_scale`` and ``rough_corr_length`` (m) set the rough terrain's peak-to-peak height
+    and correlation length, ``hill_slope_deg`` the hill's steepest slope (degrees) and
+    ``stair_riser`` (m) the step height; all may be traced (per-trial parameters)."""
     rough_heights = rough(key, grid, rough_z_scale, rough_corr_length)
-    kinds = [flat(key, grid), flat(key, grid), rough_heights, hill(key, grid), stairs(key, grid)]
+    kinds = [
+        flat(key, grid),
+        flat(key, grid),
+        rough_heights,
+        hill(key, grid, hill_slope_deg),
+        stairs(key, grid, stair_riser),
+    ]
     return jnp.select([code == c for c in range(len(kinds))], kinds, kinds[0])
 
 
