@@ -112,9 +112,7 @@ def test_height_lookup_matches_grid():
 def test_hill_slope_and_stair_riser_are_per_trial_terrain_parameters():
     """The difficulty knobs: traced per trial (one compiled generator), each shaping its own trial,
     and the paper's values give the paper's terrain bit for bit."""
-    gen = jax.jit(
-        jax.vmap(lambda k, c, s, r: terrain.terrain_heights(k, c, GRID, hill_slope_deg=s, stair_riser=r))
-    )
+    gen = jax.jit(jax.vmap(lambda k, c, s, r: terrain.terrain_heights(k, c, GRID, hill_slope_deg=s, stair_riser=r)))
     keys = jax.vmap(jax.random.key)(np.array([3, 3, 5, 5]))
     codes = np.array([terrain.HILL, terrain.HILL, terrain.STAIRS, terrain.STAIRS])
     slopes = np.array([13.3, 25.0, 13.3, 13.3], np.float32)
