@@ -53,7 +53,7 @@ from segwalk_mjx.model.builder import RobotConfig, build_model
 from segwalk_mjx.report import figures
 from segwalk_mjx.sim.rollout import SimConfig, trial_keys
 from segwalk_mjx.sim.simulator import Simulator
-from segwalk_mjx.sweep.engine import Runtime, configure_runtime
+from segwalk_mjx.sweep.runtime import Runtime, configure_runtime
 from segwalk_mjx.terrain.generators import TERRAIN_CODES
 
 # As `segwalk run` does, before any JAX computation: the persistent compilation cache

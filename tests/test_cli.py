@@ -469,7 +469,7 @@ def test_run_on_complete_results_with_a_damaged_table(capsys, tmp_path, good):
 
 def _resume_runtime(capsys, monkeypatch, out, *options):
     """The Runtime `segwalk resume OUT OPTIONS` would configure (stopped right there)."""
-    from segwalk_mjx.sweep import engine
+    from segwalk_mjx.sweep import runtime
 
     seen = []
 
@@ -477,14 +477,14 @@ def _resume_runtime(capsys, monkeypatch, out, *options):
         seen.append(runtime)
         raise KeyboardInterrupt  # recorded as interrupted: the directory stays resumable
 
-    monkeypatch.setattr(engine, "configure_runtime", stop)
+    monkeypatch.setattr(runtime, "configure_runtime", stop)
     code, _, err = segwalk(capsys, "resume", out, "--no-progress", *options)
     assert code == 130 and len(seen) == 1, err
     return seen[0]
 
 
 def test_resume_keeps_the_recorded_runtime_unless_told_otherwise(capsys, monkeypatch, tmp_path, good):
-    from segwalk_mjx.sweep.engine import Runtime, runtime_record
+    from segwalk_mjx.sweep.runtime import Runtime, runtime_record
 
     asked = Runtime(device=None, cache_dir=str(tmp_path / "cache"), devices="2", deterministic_cpu=False)
     info = {"platform": "cpu", "cache_dir": str(tmp_path / "cache"), "devices_used": 2}
@@ -511,7 +511,7 @@ def test_resume_keeps_the_recorded_runtime_unless_told_otherwise(capsys, monkeyp
 
 def test_resume_of_an_older_manifest_reads_its_runtime_entries(capsys, monkeypatch, tmp_path, good):
     """Manifests written before sessions recorded their settings: device, cache, CPU math, devices."""
-    from segwalk_mjx.sweep.engine import Runtime
+    from segwalk_mjx.sweep.runtime import Runtime
 
     store = ResultsDir(tmp_path / "out")
     store.create()

@@ -10,7 +10,7 @@ import pandas as pd
 import pytest
 
 from segwalk_mjx import cli
-from segwalk_mjx.sweep import engine
+from segwalk_mjx.sweep import engine, runner, runtime
 from segwalk_mjx.sweep.config import load_sweep
 from segwalk_mjx.sweep.store import ResultsDir
 
@@ -82,7 +82,7 @@ def _bare_run(tmp_path, log):
     store = ResultsDir(tmp_path / "out")
     store.create()
     manifest = engine.start_results_dir(load_sweep(sweep_file), store, sweep_text=TINY)
-    return engine._Run(load_sweep(sweep_file), store, manifest, nan_trial_ids=(), progress=False, log=log)
+    return runner._Run(load_sweep(sweep_file), store, manifest, nan_trial_ids=(), progress=False, log=log)
 
 
 def test_phaser_fit_silences_only_runtime_warnings(monkeypatch, tmp_path):
@@ -109,7 +109,7 @@ def test_backend_probe_says_when_the_jax_internal_moved(monkeypatch):
 
     monkeypatch.delattr(xla_bridge, "backends_are_initialized")
     logged = []
-    assert engine._backends_initialized(logged.append) is False
+    assert runtime._backends_initialized(logged.append) is False
     assert len(logged) == 1 and "cannot tell whether JAX has already started" in logged[0]
 
 
@@ -117,4 +117,4 @@ def test_backend_probe_answers_while_the_internal_exists():
     import jax
 
     jax.devices()  # started by now in any case
-    assert engine._backends_initialized(pytest.fail) is True
+    assert runtime._backends_initialized(pytest.fail) is True

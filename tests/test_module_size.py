@@ -6,9 +6,8 @@ from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parents[1] / "segwalk_mjx"
 MAX_LINES = 500
-# Split separately (its owner is changing it): the engine's runtime and provenance. Remove an
-# entry once its module is under the limit.
-ALLOWED_OVER = {"sweep/engine.py"}
+# Remove an entry once its module is under the limit.
+ALLOWED_OVER: set[str] = set()
 
 
 def module_lines() -> dict[str, int]:

@@ -8,7 +8,7 @@ import pytest
 
 from segwalk_mjx.control.params import ControllerParams
 from segwalk_mjx.sweep.config import sweep_from_dict
-from segwalk_mjx.sweep.engine import group_simulator, time_block
+from segwalk_mjx.sweep.runtime import group_simulator, time_block
 from segwalk_mjx.terrain.kinds import TERRAIN_CODES
 
 

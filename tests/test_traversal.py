@@ -13,7 +13,8 @@ import pandas as pd
 import pytest
 
 from segwalk_mjx.sweep.config import sweep_from_dict
-from segwalk_mjx.sweep.engine import Runtime, run_sweep
+from segwalk_mjx.sweep.engine import run_sweep
+from segwalk_mjx.sweep.runtime import Runtime
 from segwalk_mjx.terrain.generators import feature_end
 
 pytestmark = pytest.mark.slow  # 45 s hill trials

@@ -276,7 +276,7 @@ def run_bench(s: BenchSettings, out_path: str | None = None, log=print) -> dict:
     import jax
     import mujoco
 
-    from segwalk_mjx.sweep.engine import git_info
+    from segwalk_mjx.sweep.runtime import git_info
 
     rows = []
 

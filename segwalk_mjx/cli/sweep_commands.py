@@ -59,7 +59,8 @@ def cmd_run(args) -> int:
 
     from segwalk_mjx.sweep import cost
     from segwalk_mjx.sweep.config import load_sweep
-    from segwalk_mjx.sweep.engine import Runtime, run_sweep
+    from segwalk_mjx.sweep.engine import run_sweep
+    from segwalk_mjx.sweep.runtime import Runtime
 
     overrides = sweep_overrides(args)
     sweep = load_sweep(args.sweep, **overrides)
@@ -113,7 +114,7 @@ def _args_status(p):
 def cmd_status(args) -> int:
     import json
 
-    from segwalk_mjx.sweep.engine import format_status, status
+    from segwalk_mjx.sweep.checks import format_status, status
 
     info = status(args.dir)
     print(json.dumps(info, indent=2) if args.json else format_status(info))

@@ -95,8 +95,8 @@ def cmd_render(args) -> int:
 
     _check_render_args(args)
     if args.results_dir:
-        from segwalk_mjx.sweep.engine import configure_runtime, recorded_runtime
         from segwalk_mjx.sweep.replay import resimulate, stored_trial
+        from segwalk_mjx.sweep.runtime import configure_runtime, recorded_runtime
         from segwalk_mjx.sweep.store import atomic_write_npz
 
         trial = stored_trial(args.results_dir, args.trial)

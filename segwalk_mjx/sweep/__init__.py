@@ -10,8 +10,10 @@ Typical use::
 or the console entry point ``segwalk run sweeps/quick.toml --out results/quick``.
 """
 
+from segwalk_mjx.sweep.checks import status
 from segwalk_mjx.sweep.config import Case, Chunk, Sweep, SweepError, UserError, load_sweep, sweep_from_dict
-from segwalk_mjx.sweep.engine import Runtime, configure_runtime, resume_sweep, run_sweep, status
+from segwalk_mjx.sweep.engine import resume_sweep, run_sweep
+from segwalk_mjx.sweep.runtime import Runtime, configure_runtime
 from segwalk_mjx.sweep.store import ResultsDir
 
 __all__ = [

@@ -44,14 +44,8 @@ import time
 import numpy as np
 
 from segwalk_mjx.errors import ChunkError, UserError
-from segwalk_mjx.sweep.engine import (
-    Runtime,
-    _Run,
-    configure_runtime,
-    fit_phaser_arrays,
-    group_simulator,
-    package_versions,
-)
+from segwalk_mjx.sweep.runner import _Run, fit_phaser_arrays
+from segwalk_mjx.sweep.runtime import Runtime, configure_runtime, group_simulator, package_versions
 
 # What a trial's numbers depend on, besides the device: these must match on driver and workers.
 LIBRARIES = ("jax", "jaxlib", "mujoco", "mujoco-mjx", "numpy", "scipy")

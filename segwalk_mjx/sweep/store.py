@@ -14,9 +14,9 @@ Layout of ``DIR``::
 
 :class:`ResultsDir` is the one owner of these names and of the Phaser file format (``save_phaser``,
 ``save_phaser_failure``, ``read_phaser``); ``segwalk report`` and the tools go through it, the
-engine takes its paths from it. (The engine's ``load_phaser`` / ``fit_phaser`` still read and
-write the Phaser npz themselves; they are to call ``read_phaser`` / ``save_phaser`` /
-``save_phaser_failure`` when ``sweep/engine.py`` is split.)
+engine takes its paths from it. (The chunk runner's ``_Run.load_phaser`` / ``save_phaser``, in
+``runner``, still read and write the Phaser npz themselves; they are to call ``read_phaser`` /
+``save_phaser`` / ``save_phaser_failure``.)
 
 The files are written and checked by :mod:`.files` (atomic writes, sizes and sha256 recorded):
 a kill at any moment loses at most the chunk in flight, and a file damaged later is found by
