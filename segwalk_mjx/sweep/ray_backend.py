@@ -46,6 +46,7 @@ import numpy as np
 from segwalk_mjx.errors import ChunkError, UserError
 from segwalk_mjx.sweep.runner import _Run, fit_phaser_arrays
 from segwalk_mjx.sweep.runtime import Runtime, configure_runtime, group_simulator, package_versions
+from segwalk_mjx.sweep.store import phaser_failure_arrays
 
 # What a trial's numbers depend on, besides the device: these must match on driver and workers.
 LIBRARIES = ("jax", "jaxlib", "mujoco", "mujoco-mjx", "numpy", "scipy")
@@ -339,7 +340,7 @@ class RayRun(_Run):
 
     def _phaser_arrays(self, case_id: int) -> dict:
         phaser = self.phasers[case_id]
-        return {"failed": np.array(True), "error": np.array("")} if phaser is None else phaser.to_dict()
+        return phaser_failure_arrays("") if phaser is None else phaser.to_dict()
 
     def run_group(self, group, pending):
         ray = self.cluster.ray

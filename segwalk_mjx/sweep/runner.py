@@ -19,7 +19,7 @@ from segwalk_mjx.errors import ChunkError
 from segwalk_mjx.model import dims
 from segwalk_mjx.sweep.config import Chunk, Sweep
 from segwalk_mjx.sweep.runtime import group_simulator
-from segwalk_mjx.sweep.store import ResultsDir, atomic_write_npz
+from segwalk_mjx.sweep.store import ResultsDir, atomic_write_npz, phaser_arrays_failed, phaser_failure_arrays
 
 NOMINAL_ROLL = dims.NOMINAL_STANCE_ROLL  # rad, stance roll of the nominal standing height used by the fall test
 
@@ -56,8 +56,7 @@ def fit_phaser_arrays(trial_obs: list[dict], order: int) -> tuple[dict, object]:
             phaser = fit_phaser_from_obs(trial_obs, order=order)
         return phaser.to_dict(), phaser
     except Exception as exc:
-        msg = f"{type(exc).__name__}: {exc}".splitlines()[0][:300]
-        return {"failed": np.array(True), "error": np.array(msg)}, None
+        return phaser_failure_arrays(f"{type(exc).__name__}: {exc}".splitlines()[0][:300]), None
 
 
 # ---------------------------------------------------------------------------------------------
@@ -110,24 +109,20 @@ class _Run:
 
     # ---- phasers ---------------------------------------------------------------------------
     def load_phaser(self, case_id: int) -> bool:
-        """Load a saved phaser (or failure marker) into ``self.phasers``; False if none saved."""
-        from segwalk_mjx.metrics.phaser import Phaser
-
+        """Load a saved phaser (or failure marker) into ``self.phasers``; False if none is
+        saved or the saved one is damaged (it is then fitted again)."""
         if case_id in self.phasers:
             return True
-        path = self.store.phaser_path(case_id)
-        if not path.is_file() or self.store.check_phaser(case_id) is not None:
+        if self.store.check_phaser(case_id) is not None:
             return False
-        try:
-            with np.load(path, allow_pickle=False) as z:
-                data = {k: z[k] for k in z.files}
-        except Exception:  # damaged after the check: refit as if missing
-            return False
-        if bool(data.get("failed", False)):
+        saved = self.store.read_phaser(case_id)
+        if saved.status == "failed":
             self.phasers[case_id] = None
             self.failed_cases.add(case_id)
-        else:
-            self.phasers[case_id] = Phaser.from_dict(data)
+            return True
+        if saved.status != "ok":  # missing, or damaged after the check
+            return False
+        self.phasers[case_id] = saved.phaser
         return True
 
     def fit_phaser(self, case_id: int, trial_obs: list[dict]):
@@ -136,14 +131,14 @@ class _Run:
 
     def save_phaser(self, case_id: int, arrays: dict, phaser=None):
         """Write a fitted Phaser (or the failure marker) before any row uses it, then use it."""
-        atomic_write_npz(self.store.phaser_path(case_id), arrays)
+        self.store.save_phaser_arrays(case_id, arrays)
         self.use_phaser(case_id, arrays, phaser)
 
     def use_phaser(self, case_id: int, arrays: dict, phaser=None):
         """Use the Phaser ``arrays`` (``fit_phaser_arrays`` output) for this case's rows."""
         from segwalk_mjx.metrics.phaser import Phaser
 
-        if not bool(arrays.get("failed", False)):
+        if not phaser_arrays_failed(arrays):
             self.phasers[case_id] = phaser if phaser is not None else Phaser.from_dict(arrays)
             return
         self.phasers[case_id] = None

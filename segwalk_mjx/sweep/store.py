@@ -14,9 +14,7 @@ Layout of ``DIR``::
 
 :class:`ResultsDir` is the one owner of these names and of the Phaser file format (``save_phaser``,
 ``save_phaser_failure``, ``read_phaser``); ``segwalk report`` and the tools go through it, the
-engine takes its paths from it. (The chunk runner's ``_Run.load_phaser`` / ``save_phaser``, in
-``runner``, still read and write the Phaser npz themselves; they are to call ``read_phaser`` /
-``save_phaser`` / ``save_phaser_failure``.)
+engine takes its paths from it, and the chunk runner reads and writes Phasers through it.
 
 The files are written and checked by :mod:`.files` (atomic writes, sizes and sha256 recorded):
 a kill at any moment loses at most the chunk in flight, and a file damaged later is found by
@@ -64,6 +62,16 @@ REPORT = "report.md"
 def id_of(path: Path) -> int:
     """The integer id in a ``chunk_XXXXX``, ``case_XXXXXX`` or ``trial_XXXXXX`` file name."""
     return int(Path(path).stem.split("_", 1)[1])
+
+
+def phaser_failure_arrays(message: str) -> dict:
+    """The Phaser file's marker of a failed fit (``failed``, ``error``)."""
+    return {"failed": np.array(True), "error": np.array(message)}
+
+
+def phaser_arrays_failed(arrays) -> bool:
+    """Whether Phaser file arrays (or their dict) are the failure marker."""
+    return bool(np.asarray(arrays.get("failed", False)))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -290,7 +298,7 @@ class ResultsDir:
 
             try:
                 data = read_npz(path)
-                if not bool(data.get("failed", False)):
+                if not phaser_arrays_failed(data):
                     Phaser.from_dict(data)
             except Exception as exc:
                 return f"not a Phaser ({type(exc).__name__})"
@@ -303,7 +311,12 @@ class ResultsDir:
 
     def save_phaser_failure(self, case_id: int, message: str) -> dict:
         """Write the marker of a failed Phaser fit (so resume and report know it failed)."""
-        return atomic_write_npz(self.phaser_path(case_id), {"failed": np.array(True), "error": np.array(message)})
+        return atomic_write_npz(self.phaser_path(case_id), phaser_failure_arrays(message))
+
+    def save_phaser_arrays(self, case_id: int, arrays: dict) -> dict:
+        """Write a fit in the form it travels between processes: ``Phaser.to_dict()`` or
+        :func:`phaser_failure_arrays`; returns its file record."""
+        return atomic_write_npz(self.phaser_path(case_id), arrays)
 
     def read_phaser(self, case_id: int) -> SavedPhaser:
         """The saved Phaser of ``case_id``, or why there is none (see :class:`SavedPhaser`)."""
@@ -316,7 +329,7 @@ class ResultsDir:
             data = read_npz(path)
         except NPZ_READ_ERRORS as exc:
             return SavedPhaser(None, "unreadable", f"saved Phaser unreadable ({type(exc).__name__})")
-        if bool(np.asarray(data.get("failed", False))):
+        if phaser_arrays_failed(data):
             error = str(np.asarray(data.get("error", "")))[:120]
             return SavedPhaser(None, "failed", f"Phaser fit failed in the sweep ({error})")
         try:
