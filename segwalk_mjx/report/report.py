@@ -46,7 +46,7 @@ from segwalk_mjx.report.cases import (  # noqa: F401  (re-exported: their old ho
     varied_parameters,
 )
 from segwalk_mjx.report.results import Results, load_results  # noqa: F401
-from segwalk_mjx.report.tables import _fmt, _md_table, _median, _quantile_text, outcome_table
+from segwalk_mjx.report.tables import _figure_md, _fmt, _md_table, _median, _quantile_text, outcome_table
 from segwalk_mjx.sweep.store import FIGURES, REPORT
 
 FIGURES_DIR = FIGURES
@@ -132,10 +132,6 @@ def _header(results: Results) -> str:
     if results.notes:
         lines += ["Loading notes:", ""] + [f"- {n}" for n in results.notes] + [""]
     return "\n".join(lines)
-
-
-def _figure_md(stem: str, caption: str) -> str:
-    return f"![{stem}]({FIGURES_DIR}/{stem}.png)\n\n*{caption}* ([PDF]({FIGURES_DIR}/{stem}.pdf))\n"
 
 
 def _sync_section(results: Results, figdir: Path, refs: dict) -> str:

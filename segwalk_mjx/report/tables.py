@@ -8,6 +8,12 @@ import numpy as np
 import pandas as pd
 
 from segwalk_mjx.report.stats import _groups, success_mask, wilson_interval
+from segwalk_mjx.sweep.store import FIGURES
+
+
+def _figure_md(stem: str, caption: str) -> str:
+    """Markdown of a figure saved by ``save_figure`` under ``DIR/figures``: the PNG, the caption, a PDF link."""
+    return f"![{stem}]({FIGURES}/{stem}.png)\n\n*{caption}* ([PDF]({FIGURES}/{stem}.pdf))\n"
 
 
 def _fmt(x, digits: int = 3) -> str:
