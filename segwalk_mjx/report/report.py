@@ -4,7 +4,8 @@
 run, the chunk tables under ``DIR/chunks/``), the per-case Phasers under ``DIR/phasers/`` and the
 kept time series under ``DIR/timeseries/``, writes the figures of :mod:`.figures` as PNG and
 PDF under ``DIR/figures/`` and ``DIR/report.md`` embedding them, each with a caption and a table
-of the numbers behind it. Loading is :mod:`.results`, the choice of cases and trials
+of the numbers behind it; sections 3d-3f (robot length, terrain difficulty, parameter maps) are
+:mod:`.maps`'. Loading is :mod:`.results`, the choice of cases and trials
 :mod:`.cases`, the number formatting and outcome table :mod:`.tables`; their public names are
 importable from here as before.
 
@@ -38,6 +39,7 @@ import numpy as np
 
 from segwalk_mjx.metrics.defaults import METRIC_DEFAULTS  # noqa: F401  (re-exported: its old home)
 from segwalk_mjx.report import figures as F
+from segwalk_mjx.report import maps
 from segwalk_mjx.report.cases import (  # noqa: F401  (re-exported: their old home)
     case_phaser,
     case_views,
@@ -462,6 +464,9 @@ def write_report(results_dir: str | Path) -> Path:
             _distribution_section(results, figdir),
             _success_section(results, figdir),
             _parameter_section(results, figdir),
+            maps.robot_length_section(results.trials, figdir),
+            maps.difficulty_section(results.trials, figdir),
+            maps.maps_section(results.trials, figdir),
         ]
     methods = (
         "Methods: phases from the case's Phaser on the paper's 7-D per-segment signal; Figs. 1-2 use per (robot "
