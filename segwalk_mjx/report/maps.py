@@ -382,8 +382,7 @@ def maps_figure(df: pd.DataFrame, pairs: Sequence[tuple[str, str]], groups: Sequ
         star = (star_position(x_bins[1], defaults[x], df[x]), star_position(y_bins[1], defaults[y], df[y]))
         for r, (key, label, cmap_name) in enumerate(MAP_ROWS):
             row = len(MAP_ROWS) * p + r
-            cmap = colormaps[cmap_name].copy()
-            cmap.set_bad("0.88")
+            cmap = colormaps[cmap_name].with_extremes(bad="0.88")  # empty or low-n cells
             finite = np.concatenate([g[key][g["count"] >= MIN_CELL_TRIALS] for g in grids])
             finite = finite[np.isfinite(finite)]
             vmin, vmax = (0.0, 1.0) if key == "success" else (finite.min(), finite.max()) if finite.size else (0, 1)
@@ -411,6 +410,12 @@ def maps_figure(df: pd.DataFrame, pairs: Sequence[tuple[str, str]], groups: Sequ
     return fig
 
 
+def _tests_a_pair(df: pd.DataFrame, group: tuple[str, int], pairs: Sequence[tuple[str, str]]) -> bool:
+    """Whether a (terrain, n_segments) group has trials with finite values of both parameters of some pair."""
+    sub = df[(df["terrain"] == group[0]) & (df["n_segments"] == group[1])]
+    return any((sub[x].notna() & sub[y].notna()).any() for x, y in pairs)
+
+
 def maps_section(df: pd.DataFrame, figdir: Path, stem: str = "fig3f_maps") -> str:
     """Markdown of section 3f; writes ``figdir/stem.png|pdf`` when two or more controller or
     physical parameters vary."""
@@ -418,7 +423,7 @@ def maps_section(df: pd.DataFrame, figdir: Path, stem: str = "fig3f_maps") -> st
     pairs = map_pairs(df)
     if not pairs:
         return "\n".join(head + ["Fewer than two controller or physical parameters vary: no parameter map.", ""])
-    groups = _groups(df)
+    groups = [g for g in _groups(df) if _tests_a_pair(df, g, pairs)]
     shown = groups[:MAX_MAP_GROUPS]
     save_figure(maps_figure(df, pairs, shown), figdir, stem)
     varied = [p for p in varied_parameters(df) if p not in DIFFICULTY_PARAMETERS]
@@ -427,8 +432,9 @@ def maps_section(df: pd.DataFrame, figdir: Path, stem: str = "fig3f_maps") -> st
     caption = (
         f"Fig. 3f. Heat maps of the success rate and of the median lock time of locked trials (gait periods) over "
         f"{len(pairs)} of {all_pairs} pairs of varied parameters ({'; '.join(f'{x} x {y}' for x, y in pairs)}), one "
-        f"column per (terrain, robot length) ({len(shown)} of {len(groups)} groups, in display order). Each cell pools "
-        f"every trial of its group in that pair of bins (continuous values in quantile bins), marginal over the other "
+        f"column per (terrain, robot length) that tests them ({len(shown)} of {len(groups)} groups, in display "
+        f"order). Each cell pools every trial of its group in that pair of bins (continuous values in quantile bins), "
+        f"marginal over the other "
         f"varied parameters{' (' + ', '.join(pooled) + ')' if pooled else ''}; corner numbers: trials per cell; "
         f"hatched grey: fewer than {MIN_CELL_TRIALS} trials; star: the Table I defaults (shown when within the tested "
         f"ranges)."
