@@ -170,6 +170,10 @@ def test_nothing_varies_says_so_and_writes_no_figure(tmp_path):
     assert "No terrain-shape parameter varies on its terrain" in maps.difficulty_section(df, figdir)
     assert "Fewer than two controller or physical parameters vary" in maps.maps_section(df, figdir)
     assert not figdir.exists() or not any(figdir.iterdir())
+    empty = df.iloc[:0]
+    assert "No trials: no robot-length figure." in maps.robot_length_section(empty, figdir)
+    assert "No terrain-shape" in maps.difficulty_section(empty, figdir) and "Fewer" in maps.maps_section(empty, figdir)
+    assert not figdir.exists() or not any(figdir.iterdir())
     # A riser swept on flat ground only is not a difficulty axis: it shapes the stairs.
     flat = df.assign(terrain="flat", stair_riser=np.tile(RISERS, 2))
     assert maps.difficulty_parameters(flat) == []

@@ -127,8 +127,8 @@ def robot_length_section(df: pd.DataFrame, figdir: Path, stem: str = "fig3d_robo
     head = ["### 3d. Robot length", ""]
     counts = sorted(int(n) for n in df["n_segments"].unique()) if len(df) else []
     if len(counts) < 2:
-        only = f" ({counts[0]} segments)" if counts else ""
-        return "\n".join(head + [f"Only one robot length{only} in this sweep: no robot-length figure.", ""])
+        sentence = f"Only one robot length ({counts[0]} segments) in this sweep" if counts else "No trials"
+        return "\n".join(head + [f"{sentence}: no robot-length figure.", ""])
     rows = robot_length_rows(df)
     save_figure(robot_length_figure(rows), figdir, stem)
     varied = [p for p in varied_parameters(df) if p not in DIFFICULTY_PARAMETERS]
