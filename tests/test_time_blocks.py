@@ -8,7 +8,7 @@ import pytest
 
 from segwalk_mjx.control.params import ControllerParams
 from segwalk_mjx.sweep.config import sweep_from_dict
-from segwalk_mjx.sweep.runtime import group_simulator, time_block
+from segwalk_mjx.sweep.runtime import group_simulator
 from segwalk_mjx.terrain.kinds import TERRAIN_CODES
 
 
@@ -32,16 +32,16 @@ def test_the_paper_lengths_share_a_five_second_block():
         }
     )
     # 20, 45 and 70 s at 25 Hz: 500, 1125 and 1750 samples, greatest common length 125 (5 s).
-    assert time_block(paper, 3) == time_block(paper, 8) == 125
+    assert paper.time_block(3) == paper.time_block(8) == 125 and paper.compiled_simulators() == 2
     sims = {id(group_simulator(paper, key, 8)) for key in paper.group_keys() if key[0] == 3}
     assert len(sims) == 1  # one Simulator (one compilation) for the three lengths
 
 
 def test_one_length_or_a_short_common_block_compiles_the_whole_rollout():
-    assert time_block(_sweep({}), 3) == 0  # a single length
-    assert time_block(_sweep({"hill": 1.04}), 3) == 0  # 25 and 26 samples: a 1-sample block
+    assert _sweep({}).time_block(3) == 0  # a single length
+    assert _sweep({"hill": 1.04}).time_block(3) == 0  # 25 and 26 samples: a 1-sample block
     shared = _sweep({"hill": 3.0})
-    assert time_block(shared, 3) == 25
+    assert shared.time_block(3) == 25
     a, b = (group_simulator(shared, key, 8) for key in shared.group_keys())
     assert a is b and a.time_block == 25
 

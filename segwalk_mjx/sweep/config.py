@@ -46,6 +46,9 @@ from segwalk_mjx.terrain.kinds import TERRAIN_CODES, TERRAIN_NAMES
 
 MAX_TRIALS_TOTAL = 100_000_000
 # Every case is a Python object, a Phaser fit and a file; 100k cases take ~60 MB to plan.
+# A common time block shorter than this: one compile per trial length instead (each block is a
+# dispatch; below a second of simulated time per dispatch the host loop would start to show).
+MIN_TIME_BLOCK_S = 1.0
 MAX_CASES = 100_000
 
 
@@ -228,6 +231,27 @@ class Sweep:
                 seen.append(c.n_segments)
         return seen
 
+    def time_block(self, n_segments: int) -> int:
+        """Observation samples per compiled time block of the ``n_segments`` rollouts.
+
+        Several trial lengths (e.g. the paper's 20 s, 45 s hill and 70 s stairs) share one
+        compiled block of their greatest common length, so a robot compiles once, not once per
+        length (compiling costs more than a chunk on a GPU: docs/BENCHMARKS.md). 0 (one compiled
+        rollout of the whole length) for a single length or a common block under
+        ``MIN_TIME_BLOCK_S``.
+        """
+        configs = [self.sim_config(n, d) for n, d in self.group_keys() if n == n_segments]
+        counts = sorted({c.n_samples for c in configs})
+        if len(counts) < 2:
+            return 0
+        block = math.gcd(*counts)
+        return block if block * configs[0].sample_dt >= MIN_TIME_BLOCK_S else 0
+
+    def compiled_simulators(self) -> int:
+        """Rollout programs the sweep compiles: one per robot length with a time block, else
+        one per (robot length, trial length)."""
+        return sum(1 if self.time_block(n) else len({d for m, d in self.group_keys() if m == n}) for n in self.groups())
+
     def group_keys(self) -> list[tuple[int, float]]:
         """(segment count, duration s) of every compiled rollout, in enumeration order."""
         seen = []
@@ -293,7 +317,7 @@ class Sweep:
             + f"; trials per case {self.trials}; total trials {self.n_trials}",
             f"  chunks {n_chunks} of {self.chunk_size} trials"
             + "".join(f"; {n} segments: {k}" for n, k in per_group.items()),
-            f"  compiled simulators {len(self.group_keys())}; env-steps {self.env_steps():.3g} (incl. padding)",
+            f"  compiled simulators {self.compiled_simulators()}; env-steps {self.env_steps():.3g} (incl. padding)",
         ]
         return "\n".join(lines)
 

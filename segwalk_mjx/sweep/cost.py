@@ -7,7 +7,8 @@ Time comes from the recorded benchmarks, ``docs/bench/*.json`` (written by ``seg
 the robot length nearest the sweep's (log-log interpolation between two lengths, flagged when
 extrapolated) and at the largest benchmarked batch not above the chunk size. A chunk smaller
 than every benchmarked batch is assumed to run proportionally slower (pessimistic on GPUs,
-where small batches are latency-bound). Compile time is added once per segment count.
+where small batches are latency-bound). Compile time is added once per compiled simulator (per
+segment count when its trial lengths share a time block, else per segment count and length).
 
 Disk sizes are per-file constants measured on a results directory of this version (3-segment
 robot): a chunk table is ~26 kB of schema plus ~315 B per trial; a kept time series is
@@ -192,10 +193,14 @@ def time_estimates(sweep, cost: Cost, platform: str | None = None, rates=None) -
         total = compile_s = 0.0
         parts, sources = [], []
         bytes_per_chunk = None
+        compiled = set()  # one compile per robot length with a time block, else per trial length
         for g in cost.groups:
             rate, row, how = _rate_for(mine, g.n_segments, cost.chunk_size)
             total += g.chunks * cost.chunk_size * g.steps_per_trial / rate
-            compile_s += float(row.compile_s or 0.0)
+            program = (g.n_segments,) if sweep.time_block(g.n_segments) else (g.n_segments, g.duration_s)
+            if program not in compiled:
+                compiled.add(program)
+                compile_s += float(row.compile_s or 0.0)
             parts.append(f"{g.n_segments} seg {rate:.3g} env-steps/s" + (f" ({how})" if how else ""))
             sources.append(row.source)
             per_env = [r.bytes_per_env for r in rates if r.bytes_per_env and r.n_segments == row.n_segments]

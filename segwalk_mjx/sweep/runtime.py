@@ -2,7 +2,7 @@
 
 Owns the JAX platform, XLA flags and compilation cache (:class:`Runtime`, :func:`configure_runtime`,
 applied before any JAX computation; ``runtime_record`` / ``recorded_runtime``: how ``resume`` keeps
-them), the process-wide simulators (``get_simulator``, ``group_simulator``, ``time_block``,
+them), the process-wide simulators (``get_simulator``, ``group_simulator``, ``time_blocks``,
 ``batch_blocks``), what the manifest records a trial's numbers depend on (``results_depend_on``),
 and the versions and git state of a run (``package_versions``, ``git_info``). JAX and MuJoCo are
 imported inside the functions that need them: the CLI imports this module at start-up.
@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import dataclasses
 import importlib.metadata
-import math
 import os
 import platform
 import subprocess
@@ -197,38 +196,17 @@ def get_simulator(cfg, batch_block: int | None = None, time_block: int = 0):
     return sim
 
 
-# A common time block shorter than this: one compile per trial length instead (each block is a
-# dispatch; below a second of simulated time per dispatch the host loop would start to show).
-MIN_TIME_BLOCK_S = 1.0
-
-
-def time_block(sweep: Sweep, n_segments: int) -> int:
-    """Observation samples per compiled time block of the ``n_segments`` rollouts of ``sweep``.
-
-    Several trial lengths (e.g. the paper's 20 s, 45 s hill and 70 s stairs) share one compiled
-    block of their greatest common length, so a robot compiles once, not once per length
-    (compiling costs more than a chunk on a GPU: docs/BENCHMARKS.md). 0 (one compiled rollout of
-    the whole length) for a single length or a common block under ``MIN_TIME_BLOCK_S``.
-    """
-    configs = [sweep.sim_config(n, d) for n, d in sweep.group_keys() if n == n_segments]
-    counts = sorted({c.n_samples for c in configs})
-    if len(counts) < 2:
-        return 0
-    block = math.gcd(*counts)
-    return block if block * configs[0].sample_dt >= MIN_TIME_BLOCK_S else 0
-
-
 def time_blocks(sweep: Sweep) -> dict[str, int]:
     """``time_block`` of every segment count of ``sweep`` (manifest keys are strings), for the
     session record: on GPU a trial's last bits may depend on it, as on the batch size."""
-    return {str(n): time_block(sweep, n) for n in sweep.groups()}
+    return {str(n): sweep.time_block(n) for n in sweep.groups()}
 
 
 def group_simulator(sweep: Sweep, group: tuple[int, float], batch_block: int | None):
     """The Simulator that runs the chunks of ``group`` (segment count, duration s): shared by
     every duration of that segment count when they have a common time block."""
     n_segments, duration = group
-    block = time_block(sweep, n_segments)
+    block = sweep.time_block(n_segments)
     cfg = sweep.sim_config(n_segments, duration)
     if block:  # the compiled programs do not depend on the duration: one key for all of them
         cfg = dataclasses.replace(cfg, duration=block * cfg.sample_dt)
