@@ -51,3 +51,37 @@ def test_bench_record_is_complete_and_consistent(tmp_path, capsys):
     printed = capsys.readouterr().out
     assert "| N | terrain | row |" in printed and "/ bare mjx.step" in printed
     assert sum(line.startswith("| 2 | flat |") for line in printed.splitlines()) == len(ROWS) + 1  # rows + ratio
+
+
+TINY_SWEEP = """
+[sweep]
+name = "e2e"
+trials = 3
+chunk_size = 4
+duration_s = 1.0
+[robot]
+segments = [2]
+[terrain]
+kinds = ["flat", "rough"]
+[metrics]
+transient_s = 0.2
+calibration_trials = 3
+"""
+
+
+def test_end_to_end_row_times_a_real_sweep(tmp_path):
+    """Row (e): the whole `segwalk run` path; its rate counts real trials' steps over the wall."""
+    from segwalk_mjx.bench.end_to_end import bench_end_to_end, kernel_share
+
+    path = tmp_path / "e2e.toml"
+    path.write_text(TINY_SWEEP)
+    row = bench_end_to_end(path)
+    assert row["row"] == "e_end_to_end" and row["results_complete"] and row["diverged"] == 0
+    assert row["trials"] == 6 and row["env_steps"] == 6 * 500  # 2 cases x 3 trials x 1 s at 2 ms
+    assert row["padded_env_steps"] == 2 * 4 * 500  # one chunk of 4 per case (3 real + 1 padding)
+    assert row["steps_per_s"] == pytest.approx(row["env_steps"] / row["wall_s"], rel=1e-12)
+    assert row["n_segments"] == [2] and row["terrain"] == "flat,rough" and row["compiled_simulators"] == 1
+    # The kernel share: kernel seconds for those steps over the wall time, from rows (a) at the batch.
+    kernel = [{"row": "a_engine", "n_segments": 2, "batch": 4, "steps_per_s": 1000.0}]
+    assert kernel_share(row, kernel) == pytest.approx(3.0 / row["wall_s"])
+    assert kernel_share(row, [{**kernel[0], "batch": 8}]) is None  # no row (a) at its batch

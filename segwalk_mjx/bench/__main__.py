@@ -21,6 +21,8 @@ def add_arguments(p: argparse.ArgumentParser):
     p.add_argument("--ls-iterations", type=int)
     p.add_argument("--skip-cpu", action="store_true", help="skip rows (c), (d)")
     p.add_argument("--compile-cache", action="store_true", help="also time cold vs warm-cache compiles")
+    p.add_argument("--end-to-end", metavar="SWEEP", help="also row (e): run this sweep file end to end")
+    p.add_argument("--end-to-end-trials", type=int, metavar="N", help="trials per case for row (e)")
     p.add_argument("--out", default="bench_record.json", help="JSON record path")
 
 
@@ -32,6 +34,8 @@ def settings_from(args) -> BenchSettings:
             kw[name] = tuple(v) if isinstance(v, list) else v
     kw["skip_cpu"] = args.skip_cpu
     kw["compile_cache"] = args.compile_cache
+    kw["end_to_end"] = args.end_to_end
+    kw["end_to_end_trials"] = args.end_to_end_trials
     return BenchSettings(**kw)
 
 

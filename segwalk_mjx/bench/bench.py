@@ -4,7 +4,8 @@ Rows (env-steps/s = trials x physics steps / wall second; sim s per wall s = tha
   (a) engine: FSM + motor profile + MJX physics + per-trial terrain + observations, at each batch;
   (b) bare ``mjx.step`` on the same batched model with open-loop sinusoidal controls (ceiling);
   (c) CPU MuJoCo ``mujoco.rollout`` on all host cores, same model/solver, open-loop controls;
-  (d) the paper's way: CPU MuJoCo stepped from Python with the reference FSM, one process per core.
+  (d) the paper's way: CPU MuJoCo stepped from Python with the reference FSM, one process per core;
+  (e) with ``--end-to-end SWEEP``: that sweep end to end through ``segwalk run``'s code (end_to_end.py).
 Every row also reports whether any trial diverged (a diverging configuration is flagged, never
 reported as fast). Timings are medians of ``repeats`` runs after a warm-up call; the warm-up
 call's extra time is the compile time.
@@ -41,6 +42,8 @@ class BenchSettings:
     obs_every: int = 20
     skip_cpu: bool = False
     compile_cache: bool = False  # also time cold vs warm persistent-cache compiles (2 subprocesses)
+    end_to_end: str | None = None  # sweep file for row (e), run as `segwalk run` runs it
+    end_to_end_trials: int | None = None  # trials per case of that sweep (None: the file's)
 
 
 def _median_time(fn, repeats):
@@ -308,7 +311,22 @@ def run_bench(s: BenchSettings, out_path: str | None = None, log=print) -> dict:
                     rows.append(r)
                     log(_fmt(r))
                     save()
+    if s.end_to_end:
+        from segwalk_mjx.bench.end_to_end import bench_end_to_end, kernel_share
+
+        r = bench_end_to_end(s.end_to_end, s.end_to_end_trials)
+        r["kernel_share"] = kernel_share(r, rows)
+        rows.append(r)
+        log(
+            _fmt(r)
+            + f" wall {r['wall_s']:.1f}s"
+            + (f" kernel share {r['kernel_share']:.2f}" if r["kernel_share"] else "")
+        )
+        save()
+    for r in rows:
+        r["env_steps_per_s"] = r["steps_per_s"]  # the field name of the record format (issue 12)
     dev = jax.devices()[0]
+    git = git_info()
     record = dict(
         date=time.strftime("%Y-%m-%d %H:%M:%S"),
         device=getattr(dev, "device_kind", str(dev)),
@@ -316,7 +334,8 @@ def run_bench(s: BenchSettings, out_path: str | None = None, log=print) -> dict:
         host_cpus=os.cpu_count(),
         host=platform.node(),
         versions=dict(jax=jax.__version__, mujoco=mujoco.__version__),
-        git=git_info(),  # commit (and whether the tree was dirty) the numbers belong to
+        git=git,  # commit (and whether the tree was dirty) the numbers belong to
+        git_commit=git["commit"],
         settings=dataclasses.asdict(s),
         rows=rows,
     )
@@ -338,9 +357,10 @@ def run_bench(s: BenchSettings, out_path: str | None = None, log=print) -> dict:
 def _ratios(record):
     """Per (N, terrain): engine at its best batch vs (b) at the same batch, (c) and (d)."""
     out = []
-    keys = sorted({(r["n_segments"], r["terrain"]) for r in record["rows"]})
+    kernel_rows = [r for r in record["rows"] if isinstance(r["n_segments"], int)]  # (e) spans robot lengths
+    keys = sorted({(r["n_segments"], r["terrain"]) for r in kernel_rows})
     for n, terr in keys:
-        rows = [r for r in record["rows"] if (r["n_segments"], r["terrain"]) == (n, terr)]
+        rows = [r for r in kernel_rows if (r["n_segments"], r["terrain"]) == (n, terr)]
         eng = [r for r in rows if r["row"] == "a_engine"]
         if not eng:
             continue
