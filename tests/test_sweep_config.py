@@ -407,3 +407,18 @@ def test_terrain_shape_parameters_are_swept_and_checked():
     messages = errors_of({"params": {"hill_slope_deg": 40.0, "stair_riser": 0.06}})
     assert any("hill_slope_deg" in m and "[0, 35] degrees" in m for m in messages), messages
     assert any("stair_riser" in m and "[0, 0.05] m" in m for m in messages), messages
+
+
+def test_validate_names_the_chunk_size_that_pads_least():
+    from segwalk_mjx.sweep.cost import least_padding_chunk_size, padding_at, report
+
+    # 3 cases x 500 trials at chunk 1000: chunks of 1000 and 500 (padded to 1000): 25% padding.
+    sweep = sweep_from_dict(
+        {"sweep": {"trials": 500, "chunk_size": 1000}, "terrain": {"kinds": ["floating", "flat", "rough"]}}
+    )
+    assert padding_at(sweep, 1000) == pytest.approx(0.25) and padding_at(sweep, 750) == 0.0
+    assert least_padding_chunk_size(sweep) == (750, 0.0)  # the largest size that pads nothing
+    lines, _ = report(sweep, rates=[])
+    assert "  padding: 25% of the work; chunk_size = 750 would pad 0%" in lines
+    exact = sweep_from_dict({"sweep": {"trials": 500, "chunk_size": 500}, "terrain": {"kinds": ["flat", "rough"]}})
+    assert not any("padding:" in line for line in report(exact, rates=[])[0])

@@ -34,6 +34,7 @@ WARN_SECONDS = 7 * 86400
 WARN_FILES = 100_000
 WARN_DISK_BYTES = 100e9
 WARN_PADDING = 0.5
+PADDING_HINT = 0.05  # above this, validate names the chunk size that pads least
 WARN_MEMORY_FRACTION = 0.8
 
 
@@ -133,6 +134,33 @@ def estimate(sweep) -> Cost:
     disk = tables + series + n_cases * PHASER_BYTES + ledger
     files = n_chunks + n_cases * keep + n_cases + 1
     return Cost(groups, cs, env_steps, real, n_chunks, files, disk)
+
+
+def padding_at(sweep, chunk_size: int) -> float:
+    """Share of the simulated trial-steps that would be padding at ``chunk_size`` (same layout rules)."""
+    from segwalk_mjx.sweep.config import _group_chunk_count
+
+    real = padded = 0
+    for n, duration in sweep.group_keys():
+        cases = [c for c in sweep.cases if c.n_segments == n and c.duration_s == duration]
+        steps = sweep.sim_config(n, duration).n_steps
+        real += sum(c.trials for c in cases) * steps
+        padded += _group_chunk_count(cases, sweep.calibration_count, chunk_size) * chunk_size * steps
+    return 1.0 - real / padded if padded else 0.0
+
+
+def least_padding_chunk_size(sweep) -> tuple[int, float]:
+    """(chunk size, its padding) with the least padding among sizes from the sweep's down to half
+    of it (the largest such size on ties: fewer chunks): a smaller batch that wastes nothing."""
+    top = sweep.chunk_size
+    best = (top, padding_at(sweep, top))
+    for size in range(top - 1, max(1, top // 2) - 1, -1):
+        pad = padding_at(sweep, size)
+        if pad < best[1] - 1e-12:
+            best = (size, pad)
+        if best[1] == 0.0:
+            break
+    return best
 
 
 @dataclasses.dataclass
@@ -287,6 +315,10 @@ def report(sweep, platform: str | None = None, rates=None) -> tuple[list[str], l
         warnings.append(
             f"the results need ~{fmt_bytes(cost.disk_bytes)} of disk; lower output.timeseries_trials or trials"
         )
+    if cost.padding >= PADDING_HINT:
+        size, pad = least_padding_chunk_size(sweep)
+        if size != cost.chunk_size:
+            lines.append(f"  padding: {cost.padding:.0%} of the work; chunk_size = {size} would pad {pad:.0%}")
     if cost.padding > WARN_PADDING:
         warnings.append(
             f"{cost.padding:.0%} of the simulated trials are padding (sweep.chunk_size={cost.chunk_size} is larger "
