@@ -12,6 +12,7 @@ Without Ray installed only the missing-Ray message is tested; the rest is skippe
 
 import json
 import os
+import secrets
 import shutil
 import signal
 import socket
@@ -163,6 +164,9 @@ def env(tmp_path_factory):
     e.pop("XLA_FLAGS", None)
     e.pop("RAY_ADDRESS", None)
     e["RAY_USAGE_STATS_ENABLED"] = "0"
+    # Ray >= 2.5x turns token authentication on by default: the test cluster, its workers and
+    # segwalk's driver share one token, made here and never written to ~/.ray.
+    e["RAY_AUTH_TOKEN"] = secrets.token_hex(32)
     return e
 
 
