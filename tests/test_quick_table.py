@@ -16,6 +16,8 @@ A deliberate change of the physics, the controller or a metric moves it; regener
 import json
 import os
 import platform
+import subprocess
+import sys
 from hashlib import sha256
 from importlib.metadata import version
 from pathlib import Path
@@ -90,11 +92,11 @@ def assert_same_statistics(table: pd.DataFrame, golden: pd.DataFrame) -> None:
 
 
 def test_quick_sweep_table_is_unchanged(tmp_path):
-    from segwalk_mjx.sweep.config import load_sweep
-    from segwalk_mjx.sweep.engine import run_sweep
-
-    sweep_file = ROOT / "sweeps" / "quick.toml"
-    run_sweep(load_sweep(sweep_file), tmp_path / "quick", progress=False, log=lambda msg: None)
+    # As the README runs it: a fresh process, so that JAX starts with the engine's CPU flags
+    # (in this process an earlier test may have started it with others, and the round-off moves).
+    cmd = [sys.executable, "-m", "segwalk_mjx.cli", "run", str(ROOT / "sweeps" / "quick.toml")]
+    res = subprocess.run([*cmd, "--out", str(tmp_path / "quick"), "--no-progress"], capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr[-3000:]
     table = pd.read_parquet(tmp_path / "quick" / "trials.parquet")[EXACT + CLOSE].sort_values("trial_id")
     if os.environ.get("SEGWALK_UPDATE_GOLDEN") == "1":
         GOLDEN.parent.mkdir(exist_ok=True)
