@@ -229,7 +229,9 @@ def time_estimates(sweep, cost: Cost, platform: str | None = None, rates=None) -
             if program not in compiled:
                 compiled.add(program)
                 compile_s += float(row.compile_s or 0.0)
-            parts.append(f"{g.n_segments} seg {rate:.3g} env-steps/s" + (f" ({how})" if how else ""))
+            part = f"{g.n_segments} seg {rate:.3g} env-steps/s" + (f" ({how})" if how else "")
+            if part not in parts:  # one per robot length, not per trial length
+                parts.append(part)
             sources.append(row.source)
             per_env = [r.bytes_per_env for r in rates if r.bytes_per_env and r.n_segments == row.n_segments]
             if per_env:
