@@ -134,7 +134,9 @@ def print_result(res: dict):
     if res.get("status") == "complete":
         print(
             f"{res['path']}: complete; {res['trials']} trials, {res['diverged']} diverged, {res['fell']} fell, "
-            f"{res.get('locked', 0)} phase-locked; wall {res.get('wall_s', 0):.1f} s; "
+            f"{res.get('locked', 0)} phase-locked; "
+            + (f"{res['contact_cap_hit']} at the contact cap; " if "contact_cap_hit" in res else "")
+            + f"wall {res.get('wall_s', 0):.1f} s; "
             f"table {res['path']}/trials.parquet"
         )
     else:

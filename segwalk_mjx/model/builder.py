@@ -39,6 +39,11 @@ class PhysicsConfig:
     # what every result up to commit 1fb3469 used (their 0.8 on the robot's side never took effect).
     friction: float = 1.0
     foot_condim: int = 3  # 1 = frictionless (used by the stiffness test)
+    # MJX's ``max_contact_points``: at most this many terrain contacts per step, the deepest
+    # (0: every candidate, 4 per sphere). Dropped candidates that do not touch change nothing; a
+    # trial where the cap may have dropped a touching one is flagged (``contact_cap_hit``).
+    # CPU MuJoCo ignores it.
+    contact_cap: int = 0
 
     def __post_init__(self):
         if not 1e-4 <= self.timestep <= 0.01:
@@ -58,6 +63,8 @@ class PhysicsConfig:
             raise ValueError(f"physics.foot_condim={self.foot_condim} not in (1, 3)")
         if not 0.0 <= self.friction <= 5.0:
             raise ValueError(f"physics.friction={self.friction} outside [0, 5]")
+        if not isinstance(self.contact_cap, int) or not 0 <= self.contact_cap <= 10_000:
+            raise ValueError(f"physics.contact_cap={self.contact_cap!r} must be an integer in [0, 10000] (0: no cap)")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -241,6 +248,8 @@ def build_spec(cfg: RobotConfig) -> mujoco.MjSpec:
         "dense": mujoco.mjtJacobian.mjJAC_DENSE,
         "sparse": mujoco.mjtJacobian.mjJAC_SPARSE,
     }[cfg.physics.jacobian]
+    if cfg.physics.contact_cap:
+        spec.add_numeric(name="max_contact_points", data=[cfg.physics.contact_cap])
     spec.stat.extent = 2.0
     spec.visual.headlight.ambient = [0.4, 0.4, 0.4]
 

@@ -127,6 +127,15 @@ def _header(results: Results) -> str:
         f"| device | {device_text} |",
         f"| run time | {run_time} |",
         f"| diverged / fell / locked | {outcomes} |",
+        *(
+            [
+                f"| contact cap | {(sweep.get('physics') or {}).get('contact_cap', '?')} contacts per step; "
+                f"{int(df['contact_cap_hit'].sum())} trials may have lost a touching contact to it "
+                "(`contact_cap_hit`) |"
+            ]
+            if "contact_cap_hit" in df
+            else []
+        ),
         f"| code | {code} |",
         f"| metrics | {metric_text} |",
         "",

@@ -29,6 +29,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from segwalk_mjx.control import fsm
 from segwalk_mjx.control.initial import sample_initial_phases
@@ -68,6 +69,7 @@ class TrialState(NamedTuple):
     profile: ProfileState  # (N, 3) setpoints in actuator order yaw, roll L, roll R
     diverged: jax.Array  # () bool
     diverged_step: jax.Array  # () int32, physics step of divergence, -1 if none
+    contact_cap_hit: jax.Array  # () bool, physics.contact_cap may have dropped a touching contact
 
 
 class Observation(NamedTuple):
@@ -265,7 +267,7 @@ def _initial_state(cfg: SimConfig, m, key, params, heights, code) -> TrialState:
     data = data0.replace(qpos=qpos.at[2].add(lift))
     setpoints = jnp.concatenate([yaw[:, None], roll], axis=1)
     profile = ProfileState(setpoints, jnp.zeros_like(setpoints))
-    return TrialState(data, ctrl, profile, jnp.array(False), jnp.array(-1, jnp.int32))
+    return TrialState(data, ctrl, profile, jnp.array(False), jnp.array(-1, jnp.int32), jnp.array(False))
 
 
 def _control_and_step(cfg: SimConfig, m, st: TrialState, params, delays, step_index) -> TrialState:
@@ -283,13 +285,36 @@ def _control_and_step(cfg: SimConfig, m, st: TrialState, params, delays, step_in
     for _ in range(cfg.control_decimation):
         d = mjx.step(m, d)
     bad = ~(jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel)) & jnp.all(jnp.abs(d.qvel) < cfg.max_speed))
-    new = TrialState(d, ctrl, profile, st.diverged, st.diverged_step)
+    new = TrialState(d, ctrl, profile, st.diverged, st.diverged_step, st.contact_cap_hit)
     frozen = st.diverged | bad
     kept = jax.tree_util.tree_map(lambda old, nw: jnp.where(frozen, old, nw), st, new)
     newly = bad & ~st.diverged
     return kept._replace(
-        diverged=frozen, diverged_step=jnp.where(newly, step_index, st.diverged_step).astype(jnp.int32)
+        diverged=frozen,
+        diverged_step=jnp.where(newly, step_index, st.diverged_step).astype(jnp.int32),
+        contact_cap_hit=st.contact_cap_hit | (~frozen & _contact_cap_saturated(cfg, d)),
     )
+
+
+def _contact_cap_saturated(cfg: SimConfig, d: mjx.Data) -> jax.Array:
+    """() bool: in a group of contacts the cap cut down, every kept contact touches (distance < 0,
+    the terrain pairs' margin), so a touching candidate may have been dropped. No cap: False.
+
+    MJX caps the contacts of each condim separately, the deepest first, and lays the groups out
+    by condim (``collision_driver.collision``); a group of exactly ``cap`` rows was capped (or
+    had exactly that many candidates: then the flag errs on the safe side)."""
+    cap = cfg.robot.physics.contact_cap
+    if not cap:
+        return jnp.array(False)
+    _, data0 = _robot_statics(cfg.robot)
+    dims_of_rows = np.asarray(data0._impl.contact.dim)  # static; MJX 3.x keeps contacts in _impl
+    dist = d._impl.contact.dist
+    hit = jnp.array(False)
+    for dim in np.unique(dims_of_rows):
+        rows = np.flatnonzero(dims_of_rows == dim)
+        if len(rows) == cap:
+            hit = hit | jnp.all(dist[rows] < 0.0)
+    return hit
 
 
 def _observe(cfg: SimConfig, st: TrialState, heights) -> Observation:

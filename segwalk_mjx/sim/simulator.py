@@ -94,7 +94,8 @@ class Simulator:
         Returns:
             dict of numpy arrays: every Observation field with leading axes (B, T), plus
             ``time`` (T,) s, ``diverged`` (B,) bool, ``diverged_step`` (B,) int32 (-1: never),
-            ``diverged_series`` (B, T) bool.
+            ``diverged_series`` (B, T) bool, and with a
+            ``PhysicsConfig.contact_cap`` ``contact_cap_hit`` (B,) bool.
         """
         return self.collect(self.launch(trial_keys, params, terrain_codes, nan_mask, devices, n_samples))
 
@@ -164,6 +165,8 @@ class Simulator:
         out["time"] = (np.arange(launched.n_samples) + 1) * self.cfg.sample_dt
         out["diverged"] = final.diverged
         out["diverged_step"] = final.diverged_step
+        if self.cfg.robot.physics.contact_cap:
+            out["contact_cap_hit"] = final.contact_cap_hit
         out["diverged_series"] = obs.diverged
         return out
 
@@ -213,6 +216,7 @@ class _Blocks(NamedTuple):
         final = SimpleNamespace(
             diverged=along_trials([np.asarray(f.diverged) for f in finals]),
             diverged_step=along_trials([np.asarray(f.diverged_step) for f in finals]),
+            contact_cap_hit=along_trials([np.asarray(f.contact_cap_hit) for f in finals]),
         )
         return obs, final
 

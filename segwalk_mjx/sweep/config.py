@@ -381,7 +381,11 @@ def _without_later_defaults(resolved: dict) -> dict:
     """``resolved`` less the keys added to the schema later that hold their defaults, so that a
     sweep made before a key existed keeps its hash (and its results directory stays resumable)."""
     shapes = {name: getattr(ControllerParams(), name) for name in TERRAIN_SHAPE_PARAM_NAMES}
-    later = {"terrain": {"params": {}}, "params": {**_physical_defaults(resolved), **shapes}}
+    later = {
+        "terrain": {"params": {}},
+        "params": {**_physical_defaults(resolved), **shapes},
+        "physics": {"contact_cap": 0},
+    }
     out = dict(resolved)
     for section, defaults in later.items():
         if section in out:

@@ -175,6 +175,7 @@ def _execute(sweep: Sweep, store: ResultsDir, manifest: dict, *, nan_trial_ids, 
             "diverged": int(df["diverged"].sum()),
             "fell": int(df["fell"].sum()),
             "locked": int(np.isfinite(df["lock_time_periods"]).sum()),
+            **({"contact_cap_hit": int(df["contact_cap_hit"].sum())} if "contact_cap_hit" in df else {}),
             "phase_failed_cases": len(failed),
             "table": table_record,  # size and sha256 of trials.parquet, checked when it is read
         }

@@ -233,6 +233,8 @@ class _Run:
                 table[k] = metrics[k].astype(np.float64)
         table["diverged"] = diverged
         table["diverged_step"] = np.asarray(obs["diverged_step"], np.int64)
+        if "contact_cap_hit" in obs:  # only with physics.contact_cap: older tables stay as they were
+            table["contact_cap_hit"] = np.asarray(obs["contact_cap_hit"], bool)
         table["fell"] = metrics["fell"].astype(bool) & ~diverged
         # Whole traversals: the body centroid ends past the last point the terrain's feature can
         # reach (terrains without a feature count as traversed).
@@ -302,6 +304,7 @@ class _Run:
             "trials": len(chunk.trial_ids),
             "diverged": int(frame["diverged"].sum()),
             "fell": int(frame["fell"].sum()),
+            **({"contact_cap_hit": int(frame["contact_cap_hit"].sum())} if "contact_cap_hit" in frame else {}),
             "t": round(time.time(), 3),
             "wall_s": round(time.time() - t0, 3),
             "session": self.session,

@@ -14,7 +14,10 @@ defaults are listed. Unknown sections or keys are errors.
     ``segments`` (int or list of int in [2, 32], default [3]); one compiled model per value.
 ``[physics]`` (-> ``PhysicsConfig``)
     ``timestep`` [1e-4, 0.01] s, ``iterations`` [1, 100], ``ls_iterations`` [1, 100], ``solver``
-    newton|cg, ``cone`` pyramidal|elliptic, ``jacobian`` auto|dense|sparse, ``friction`` [0, 5].
+    newton|cg, ``cone`` pyramidal|elliptic, ``jacobian`` auto|dense|sparse, ``friction`` [0, 5],
+    ``contact_cap`` (int in [0, 10000], default 0 = none: MJX's ``max_contact_points``, the deepest
+    terrain contacts kept per step; trials where it may have dropped a touching contact get
+    ``contact_cap_hit`` in ``trials.parquet``).
 ``[sim]`` (-> ``SimConfig``)
     ``obs_every`` (int >= 1, physics steps per observation sample, a multiple of
     ``control_decimation``), ``control_decimation`` (int >= 1), ``heading_spread`` (rad, [0, pi]),
@@ -92,6 +95,7 @@ _SCHEMA: dict[str, dict[str, tuple[str, object]]] = {
         "cone": ("str", _PHYS_DEFAULTS.cone),
         "jacobian": ("str", _PHYS_DEFAULTS.jacobian),
         "friction": ("float", _PHYS_DEFAULTS.friction),
+        "contact_cap": ("int", _PHYS_DEFAULTS.contact_cap),
     },
     "sim": {
         "obs_every": ("int", _SIM_DEFAULTS.obs_every),
