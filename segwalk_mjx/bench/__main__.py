@@ -19,6 +19,7 @@ def add_arguments(p: argparse.ArgumentParser):
     p.add_argument("--cpu-seconds", type=float, help="simulated seconds per trial for (c), (d)")
     p.add_argument("--iterations", type=int)
     p.add_argument("--ls-iterations", type=int)
+    p.add_argument("--contact-cap", type=int, metavar="N", help="physics.contact_cap of the models (0: none)")
     p.add_argument("--skip-cpu", action="store_true", help="skip rows (c), (d)")
     p.add_argument("--compile-cache", action="store_true", help="also time cold vs warm-cache compiles")
     p.add_argument("--end-to-end", metavar="SWEEP", help="also row (e): run this sweep file end to end")
@@ -28,7 +29,7 @@ def add_arguments(p: argparse.ArgumentParser):
 
 def settings_from(args) -> BenchSettings:
     kw = dict(QUICK) if args.quick else {}
-    for name in ("segments", "terrains", "batches", "seconds", "cpu_seconds", "iterations", "ls_iterations"):
+    for name in ("segments", "terrains", "batches", "seconds", "cpu_seconds", "iterations", "ls_iterations", "contact_cap"):
         v = getattr(args, name)
         if v is not None:
             kw[name] = tuple(v) if isinstance(v, list) else v

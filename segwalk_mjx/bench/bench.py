@@ -39,6 +39,7 @@ class BenchSettings:
     repeats: int = 3
     iterations: int = 4
     ls_iterations: int = 8
+    contact_cap: int = 0  # physics.contact_cap of every row's model (0: none)
     obs_every: int = 20
     skip_cpu: bool = False
     compile_cache: bool = False  # also time cold vs warm persistent-cache compiles (2 subprocesses)
@@ -289,7 +290,7 @@ def run_bench(s: BenchSettings, out_path: str | None = None, log=print) -> dict:
                 json.dump(dict(partial=partial, rows=rows, settings=dataclasses.asdict(s)), f, indent=1, default=float)
 
     for n in s.segments:
-        robot = RobotConfig(n, physics=PhysicsConfig(iterations=s.iterations, ls_iterations=s.ls_iterations))
+        robot = RobotConfig(n, physics=PhysicsConfig(iterations=s.iterations, ls_iterations=s.ls_iterations, contact_cap=s.contact_cap))
         for terrain in s.terrains:
             case = dict(n_segments=n, terrain=terrain)
             for b in s.batches:
