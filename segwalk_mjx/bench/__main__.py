@@ -29,7 +29,8 @@ def add_arguments(p: argparse.ArgumentParser):
 
 def settings_from(args) -> BenchSettings:
     kw = dict(QUICK) if args.quick else {}
-    for name in ("segments", "terrains", "batches", "seconds", "cpu_seconds", "iterations", "ls_iterations", "contact_cap"):
+    names = ("segments", "terrains", "batches", "seconds", "cpu_seconds", "iterations", "ls_iterations", "contact_cap")
+    for name in names:
         v = getattr(args, name)
         if v is not None:
             kw[name] = tuple(v) if isinstance(v, list) else v

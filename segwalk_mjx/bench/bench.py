@@ -290,7 +290,8 @@ def run_bench(s: BenchSettings, out_path: str | None = None, log=print) -> dict:
                 json.dump(dict(partial=partial, rows=rows, settings=dataclasses.asdict(s)), f, indent=1, default=float)
 
     for n in s.segments:
-        robot = RobotConfig(n, physics=PhysicsConfig(iterations=s.iterations, ls_iterations=s.ls_iterations, contact_cap=s.contact_cap))
+        physics = PhysicsConfig(iterations=s.iterations, ls_iterations=s.ls_iterations, contact_cap=s.contact_cap)
+        robot = RobotConfig(n, physics=physics)
         for terrain in s.terrains:
             case = dict(n_segments=n, terrain=terrain)
             for b in s.batches:
