@@ -179,8 +179,43 @@ def _damaged_for_report(store, manifest: dict) -> dict[str, str]:
     return damaged
 
 
+# ---- compare ------------------------------------------------------------------------------------
+def _args_compare(p: argparse.ArgumentParser):
+    p.add_argument("results_a", help="finished results directory A (e.g. the shipped settings)")
+    p.add_argument("results_b", help="finished results directory B (e.g. a candidate setting)")
+    p.add_argument("--out", metavar="FILE.md", help="also write the comparison there")
+    p.add_argument("--seed", type=int, default=0, help="bootstrap seed")
+
+
+def cmd_compare(args) -> int:
+    from segwalk_mjx.report.compare import compare_tables, format_comparison
+    from segwalk_mjx.report.results import load_results
+
+    tables = []
+    for root in (args.results_a, args.results_b):
+        try:
+            results = load_results(root)
+        except UserError as exc:
+            raise UserError(str(exc).replace("report:", "compare:", 1)) from None
+        if results.partial or results.manifest.get("status") != "complete":
+            raise UserError(f"compare: the sweep in {root} is not finished; continue it with `segwalk resume {root}`")
+        tables.append(results.trials)
+    rows, notes = compare_tables(*tables, seed=args.seed)
+    if rows.empty:
+        raise UserError(
+            f"compare: {args.results_a} and {args.results_b} share no case (robot length, terrain, parameters)"
+        )
+    text = format_comparison(rows, notes, str(args.results_a), str(args.results_b))
+    if args.out:
+        _check_output_file("--out", args.out)
+        pathlib.Path(args.out).write_text(text)
+    print(text, end="")
+    return 0
+
+
 TOOL_COMMANDS = [
     Command("bench", "throughput of the engine vs bare mjx.step vs CPU MuJoCo", _args_bench, cmd_bench),
     Command("render", "re-simulate one trial and render it to .mp4/.gif", _args_render, cmd_render),
     Command("report", "figures and report.md of a results directory", _args_report, cmd_report),
+    Command("compare", "do two sweeps agree? success and medians per case, 95% intervals", _args_compare, cmd_compare),
 ]

@@ -1,0 +1,78 @@
+"""segwalk compare: intervals with known answers, two real tables of identical code that agree,
+and changed tables that do not."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from segwalk_mjx import cli
+from segwalk_mjx.report.compare import compare_tables, format_comparison, median_difference, proportion_difference
+
+DATA = Path(__file__).with_name("data")
+
+
+def _quick(name: str) -> pd.DataFrame:
+    return pd.read_csv(DATA / name).assign(n_segments=3)
+
+
+def test_proportion_difference_matches_newcombe_1998():
+    # Newcombe (1998), Statistics in Medicine 17:873, Table II example (b): 56/70 against 48/80,
+    # method 10 (hybrid score): difference 0.2000, 95% interval 0.0524 to 0.3339.
+    d, lo, hi = proportion_difference(48, 80, 56, 70)
+    assert d == pytest.approx(0.2) and lo == pytest.approx(0.0524, abs=1e-4) and hi == pytest.approx(0.3339, abs=1e-4)
+    d, lo, hi = proportion_difference(1000, 1000, 1000, 1000)  # both 100%: nothing to separate
+    assert d == 0 and lo < 0 < hi
+
+
+def test_median_difference_is_centred_and_covers_a_known_shift():
+    rng = np.random.default_rng(1)
+    a, b = rng.normal(1.0, 0.1, 500), rng.normal(1.05, 0.1, 500)
+    d, lo, hi = median_difference(a, b)
+    assert d == pytest.approx(np.median(b) - np.median(a)) and lo < 0.05 < hi and lo > 0
+    assert np.isnan(median_difference([], b)[0])
+
+
+def test_two_hosts_of_identical_code_agree_and_a_changed_gait_does_not():
+    a, b = _quick("quick_cpu_table.csv"), _quick("quick_cpu_table.other_host.csv")
+    rows, notes = compare_tables(a, b)
+    assert notes == [] and len(rows) == 2 * 4  # two cases (flat, rough) x four statistics
+    assert rows["agree"].all(), rows
+    slower = b.assign(speed_mps=b["speed_mps"] * 0.8)
+    rows, _ = compare_tables(a, slower)
+    verdict = rows.set_index(["terrain", "statistic"])["agree"]
+    assert not verdict[("flat", "speed_mps")] and not verdict[("rough", "speed_mps")]
+    assert verdict[("flat", "lock_time_periods")] and verdict[("rough", "success")]
+    text = format_comparison(rows, [], "A", "B")
+    assert "2 of 8 comparisons disagree at 95%" in text and "| **no** |" in text
+
+
+def test_cases_are_matched_by_varied_parameters_and_unmatched_ones_named():
+    a = _quick("quick_cpu_table.csv").assign(t_rise=0.1)
+    b = pd.concat([a.assign(t_rise=0.1), a.assign(t_rise=0.3)], ignore_index=True)
+    rows, notes = compare_tables(a, b)
+    assert set(rows["t_rise"]) == {0.1} and rows["agree"].all()
+    assert notes == ["n_segments 3, terrain flat, t_rise 0.3: only in B (8 trials)",
+                     "n_segments 3, terrain rough, t_rise 0.3: only in B (8 trials)"]  # fmt: skip
+
+
+def _results_dir(path: Path, table: pd.DataFrame, status="complete") -> Path:
+    path.mkdir()
+    (path / "manifest.json").write_text(json.dumps({"status": status}))
+    table.to_parquet(path / "trials.parquet")
+    return path
+
+
+def test_cli_prints_and_writes_the_comparison(tmp_path, capsys):
+    a = _results_dir(tmp_path / "a", _quick("quick_cpu_table.csv"))
+    b = _results_dir(tmp_path / "b", _quick("quick_cpu_table.other_host.csv"))
+    assert cli.main(["compare", str(a), str(b), "--out", str(tmp_path / "cmp.md")]) == 0
+    out = capsys.readouterr().out
+    assert "0 of 8 comparisons disagree" in out and (tmp_path / "cmp.md").read_text() == out
+    unfinished = _results_dir(tmp_path / "c", _quick("quick_cpu_table.csv"), status="running")
+    assert cli.main(["compare", str(a), str(unfinished)]) == 2
+    assert f"compare: the sweep in {unfinished} is not finished" in capsys.readouterr().err
+    assert cli.main(["compare", str(a), str(tmp_path / "nothing")]) == 2
+    assert "compare:" in capsys.readouterr().err
