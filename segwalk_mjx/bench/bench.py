@@ -3,8 +3,10 @@
 Rows (env-steps/s = trials x physics steps / wall second; sim s per wall s = that x dt):
   (a) engine: FSM + motor profile + MJX physics + per-trial terrain + observations, at each batch;
   (b) bare ``mjx.step`` on the same batched model with open-loop sinusoidal controls (ceiling);
-  (c) CPU MuJoCo ``mujoco.rollout`` on all host cores, same model/solver, open-loop controls;
+  (c) CPU MuJoCo ``mujoco.rollout`` on all host cores, same model/solver, the open-loop controls of (b);
   (d) the paper's way: CPU MuJoCo stepped from Python with the reference FSM, one process per core;
+  (c) and (d) run the first trials of (a) and (b): the same initial states and per-trial terrains
+  (``engine_trials``), so the rows differ in the stepping only;
   (e) with ``--end-to-end SWEEP``: that sweep end to end through ``segwalk run``'s code (end_to_end.py).
 Every row also reports whether any trial diverged (a diverging configuration is flagged, never
 reported as fast). Timings are medians of ``repeats`` runs after a warm-up call; the warm-up
@@ -138,34 +140,72 @@ def bench_bare_mjx(robot: RobotConfig, terrain: str, batch: int, s: BenchSetting
     )
 
 
+def engine_trials(robot: RobotConfig, terrain: str, n: int, seconds: float) -> list[dict]:
+    """The first ``n`` trials of rows (a) and (b) (seed 0, trial ids 0..n-1), as CPU MuJoCo needs
+    them: ``qpos`` (nq,) float64 and ``ctrl0`` (nu,) setpoints of the engine's initial state, its
+    FSM ``codes`` (yaw_code, yaw_steps, leg_code, stance_target), the trial's terrain ``heights``
+    (nrow, ncol) m and ``gravity_z`` m/s^2. Rows (c) and (d) run these, so every row of a table
+    simulates the same trials from the same states on the same ground."""
+    from segwalk_mjx.model import dims
+    from segwalk_mjx.sim.rollout import SimConfig, trial_keys
+    from segwalk_mjx.sim.simulator import Simulator
+
+    sim = Simulator(SimConfig(robot=robot, duration=seconds))
+    keys = trial_keys(0, np.arange(n))
+    codes = np.full(n, TERRAIN_CODES[terrain])
+    st = sim.initial_states(keys, ControllerParams(), codes)
+    heights = np.asarray(sim.terrain(keys, codes), np.float64)
+    gravity_z = 0.0 if terrain == "floating" else -dims.GRAVITY
+    return [
+        dict(
+            qpos=np.asarray(st.data.qpos[b], np.float64),
+            ctrl0=np.asarray(st.profile.position[b], np.float64).reshape(-1),
+            codes=tuple(np.asarray(x[b]) for x in st.ctrl),
+            heights=heights[b],
+            gravity_z=gravity_z,
+        )
+        for b in range(n)
+    ]
+
+
 def bench_cpu_rollout(robot: RobotConfig, terrain: str, s: BenchSettings) -> dict:
+    """(c): ``mujoco.rollout`` on every core, one model per trial (its own terrain), from the
+    engine's initial states, with the open-loop controls of row (b)."""
     import mujoco
     from mujoco import rollout
 
     from segwalk_mjx.model.builder import build_model
-    from segwalk_mjx.terrain.generators import heights_numpy, to_hfield_data
+    from segwalk_mjx.terrain.generators import to_hfield_data
 
-    m = build_model(robot)
-    m.hfield_data[:] = np.asarray(to_hfield_data(heights_numpy(0, terrain, robot.grid), robot.grid))
     nthread = os.cpu_count() or 1
     batch = nthread * 8
-    n_steps = int(round(s.cpu_seconds / robot.physics.timestep))
-    datas = [mujoco.MjData(m) for _ in range(nthread)]
-    d = mujoco.MjData(m)
-    d.qpos[2] += 0.01
+    trials = engine_trials(robot, terrain, batch, s.cpu_seconds)
+    base = build_model(robot)
+    models, init = [], []
+    d = mujoco.MjData(base)
     spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
-    state0 = np.zeros(mujoco.mj_stateSize(m, spec))
-    mujoco.mj_getState(m, d, state0, spec)
+    for trial in trials:
+        m = build_model(robot)
+        m.hfield_data[:] = np.asarray(to_hfield_data(trial["heights"], robot.grid))
+        m.opt.gravity[:] = (0.0, 0.0, trial["gravity_z"])
+        models.append(m)
+        mujoco.mj_resetData(m, d)
+        d.qpos[:] = trial["qpos"]
+        state = np.zeros(mujoco.mj_stateSize(m, spec))
+        mujoco.mj_getState(m, d, state, spec)
+        init.append(state)
+    init = np.asarray(init)
+    datas = [mujoco.MjData(base) for _ in range(nthread)]
+    n_steps = int(round(s.cpu_seconds / robot.physics.timestep))
     t = np.arange(n_steps) * robot.physics.timestep
-    phase = np.linspace(0, 2 * np.pi, m.nu)
-    ctrl = (np.clip(-0.6 + 0.3 * np.sin(2 * np.pi * 0.8 * t[:, None] + phase), -0.6, 0.6))[None]
-    ctrl = np.repeat(ctrl, batch, axis=0)
-    init = np.repeat(state0[None], batch, axis=0)
-    rollout.rollout(m, datas, init[:nthread], ctrl[:nthread, :10], persistent_pool=True)
+    phase = np.linspace(0, 2 * np.pi, base.nu)
+    ctrl0 = np.asarray([trial["ctrl0"] for trial in trials])  # (batch, nu)
+    ctrl = ctrl0[:, None, :] + 0.3 * np.sin(2 * np.pi * 0.8 * t[None, :, None] + phase)  # as row (b)
+    rollout.rollout(models[:nthread], datas, init[:nthread], ctrl[:nthread, :10], persistent_pool=True)
     out = {}
 
     def go():
-        st, _ = rollout.rollout(m, datas, init, ctrl, persistent_pool=True)
+        st, _ = rollout.rollout(models, datas, init, ctrl, persistent_pool=True)
         out["st"] = st
 
     med = _median_time(go, s.repeats)
@@ -190,33 +230,24 @@ def _cpu_only_jax():
 
 def _reference_worker(args):
     """One trial of CPU MuJoCo stepped from Python with the reference FSM (``CpuReferenceRunner``)."""
-    robot, terrain, seconds, seed = args
-    from segwalk_mjx.control.initial import STANCE_ROLL_RANGE
-    from segwalk_mjx.model.dims import FOOT_RADIUS, LEG_LENGTH
+    robot, seconds, trial = args
     from segwalk_mjx.sim.config import SimConfig
     from segwalk_mjx.sim.cpu import CpuReferenceRunner
-    from segwalk_mjx.terrain.generators import heights_numpy
 
     runner = CpuReferenceRunner(SimConfig(robot=robot, duration=seconds))
-    n, idx = robot.n_segments, runner.index
-    rng = np.random.default_rng(seed)
-    heights = heights_numpy(seed, terrain, robot.grid)
-    stance = rng.uniform(*STANCE_ROLL_RANGE, size=(n, 2))
-    qpos = runner.model.qpos0.copy()
-    qpos[idx.roll_qpos] = stance
-    qpos[2] = LEG_LENGTH + FOOT_RADIUS + float(heights.max())
-    codes = (rng.choice([0, 4], size=n), np.zeros(n, int), np.zeros((n, 2), int), stance)
     t0 = time.perf_counter()
-    out = runner.run(qpos, codes, ControllerParams(), heights, -9.81)
+    out = runner.run(trial["qpos"], trial["codes"], ControllerParams(), trial["heights"], trial["gravity_z"])
     return runner.cfg.n_steps, time.perf_counter() - t0, not out["diverged"]
 
 
 def bench_cpu_reference(robot: RobotConfig, terrain: str, s: BenchSettings) -> dict:
-    """(d): one process per core, each stepping whole trials. The rate counts stepping time only
-    (model build and terrain generation per trial excluded) and assumes the processes scale
-    perfectly: nproc x steps / summed stepping time, an upper bound for this baseline."""
+    """(d): one process per core, each stepping whole trials of the engine (``engine_trials``:
+    the same initial states and terrains) with the reference controller. The rate counts stepping
+    time only (model build excluded) and assumes the processes scale perfectly: nproc x steps /
+    summed stepping time, an upper bound for this baseline."""
     nproc = os.cpu_count() or 1
-    jobs = [(robot, terrain, s.cpu_seconds, i) for i in range(nproc * s.cpu_trials_per_core)]
+    trials = engine_trials(robot, terrain, nproc * s.cpu_trials_per_core, s.cpu_seconds)
+    jobs = [(robot, s.cpu_seconds, trial) for trial in trials]
     ctx = mp.get_context("spawn")
     with ctx.Pool(nproc, initializer=_cpu_only_jax) as pool:
         pool.map(_reference_worker, jobs[:nproc])  # warm-up: imports, JAX init, model build
