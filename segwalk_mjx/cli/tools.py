@@ -217,5 +217,10 @@ TOOL_COMMANDS = [
     Command("bench", "throughput of the engine vs bare mjx.step vs CPU MuJoCo", _args_bench, cmd_bench),
     Command("render", "re-simulate one trial and render it to .mp4/.gif", _args_render, cmd_render),
     Command("report", "figures and report.md of a results directory", _args_report, cmd_report),
-    Command("compare", "do two sweeps agree? success and medians per case, 95% intervals", _args_compare, cmd_compare),
+    Command(
+        "compare",
+        "do two sweeps agree? per case success and medians with 95 percent intervals",
+        _args_compare,
+        cmd_compare,
+    ),
 ]
