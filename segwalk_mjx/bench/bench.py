@@ -168,9 +168,22 @@ def engine_trials(robot: RobotConfig, terrain: str, n: int, seconds: float) -> l
     ]
 
 
-def bench_cpu_rollout(robot: RobotConfig, terrain: str, s: BenchSettings) -> dict:
+def cpu_rollout_batch() -> int:
+    """Trials of row (c): 8 per host core."""
+    return (os.cpu_count() or 1) * 8
+
+
+def cpu_reference_batch(s: BenchSettings) -> int:
+    """Trials of row (d): ``cpu_trials_per_core`` per host core."""
+    return (os.cpu_count() or 1) * s.cpu_trials_per_core
+
+
+def bench_cpu_rollout(robot: RobotConfig, trials: list[dict], s: BenchSettings) -> dict:
     """(c): ``mujoco.rollout`` on every core, one model per trial (its own terrain), from the
-    engine's initial states, with the open-loop controls of row (b)."""
+    engine's initial states (``trials``: ``engine_trials``, at least ``cpu_rollout_batch()``),
+    with the open-loop controls of row (b)."""
+    import copy
+
     import mujoco
     from mujoco import rollout
 
@@ -178,14 +191,14 @@ def bench_cpu_rollout(robot: RobotConfig, terrain: str, s: BenchSettings) -> dic
     from segwalk_mjx.terrain.generators import to_hfield_data
 
     nthread = os.cpu_count() or 1
-    batch = nthread * 8
-    trials = engine_trials(robot, terrain, batch, s.cpu_seconds)
+    batch = cpu_rollout_batch()
+    trials = trials[:batch]
     base = build_model(robot)
     models, init = [], []
     d = mujoco.MjData(base)
     spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
     for trial in trials:
-        m = build_model(robot)
+        m = copy.copy(base)  # an independent MjModel; compiling one per trial costs 0.2 s each
         m.hfield_data[:] = np.asarray(to_hfield_data(trial["heights"], robot.grid))
         m.opt.gravity[:] = (0.0, 0.0, trial["gravity_z"])
         models.append(m)
@@ -240,14 +253,14 @@ def _reference_worker(args):
     return runner.cfg.n_steps, time.perf_counter() - t0, not out["diverged"]
 
 
-def bench_cpu_reference(robot: RobotConfig, terrain: str, s: BenchSettings) -> dict:
-    """(d): one process per core, each stepping whole trials of the engine (``engine_trials``:
-    the same initial states and terrains) with the reference controller. The rate counts stepping
-    time only (model build excluded) and assumes the processes scale perfectly: nproc x steps /
-    summed stepping time, an upper bound for this baseline."""
+def bench_cpu_reference(robot: RobotConfig, trials: list[dict], s: BenchSettings) -> dict:
+    """(d): one process per core, each stepping whole trials of the engine (``trials``:
+    ``engine_trials``, at least ``cpu_reference_batch(s)``: the same initial states and terrains)
+    with the reference controller. The rate counts stepping time only (model build excluded) and
+    assumes the processes scale perfectly: nproc x steps / summed stepping time, an upper bound
+    for this baseline."""
     nproc = os.cpu_count() or 1
-    trials = engine_trials(robot, terrain, nproc * s.cpu_trials_per_core, s.cpu_seconds)
-    jobs = [(robot, s.cpu_seconds, trial) for trial in trials]
+    jobs = [(robot, s.cpu_seconds, trial) for trial in trials[: cpu_reference_batch(s)]]
     ctx = mp.get_context("spawn")
     with ctx.Pool(nproc, initializer=_cpu_only_jax) as pool:
         pool.map(_reference_worker, jobs[:nproc])  # warm-up: imports, JAX init, model build
@@ -339,8 +352,10 @@ def run_bench(s: BenchSettings, out_path: str | None = None, log=print) -> dict:
             log(_fmt(r))
             save()
             if not s.skip_cpu:
+                # One set of engine trials for both CPU rows (one initial-state compile).
+                trials = engine_trials(robot, terrain, max(cpu_rollout_batch(), cpu_reference_batch(s)), s.cpu_seconds)
                 for fn in (bench_cpu_rollout, bench_cpu_reference):
-                    r = {**case, **fn(robot, terrain, s)}
+                    r = {**case, **fn(robot, trials, s)}
                     rows.append(r)
                     log(_fmt(r))
                     save()

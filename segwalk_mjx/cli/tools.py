@@ -193,10 +193,7 @@ def cmd_compare(args) -> int:
 
     tables = []
     for root in (args.results_a, args.results_b):
-        try:
-            results = load_results(root)
-        except UserError as exc:
-            raise UserError(str(exc).replace("report:", "compare:", 1)) from None
+        results = load_results(root, command="compare")
         if results.partial or results.manifest.get("status") != "complete":
             raise UserError(f"compare: the sweep in {root} is not finished; continue it with `segwalk resume {root}`")
         tables.append(results.trials)

@@ -102,7 +102,7 @@ def compare_tables(a: pd.DataFrame, b: pd.DataFrame, seed: int = 0) -> tuple[pd.
     rows = []
     for key in shared:
         ga, gb = groups_a[key], groups_b[key]
-        case = dict(zip(keys, key, strict=True))
+        case = {**dict(zip(keys, key, strict=True)), "n_a": len(ga), "n_b": len(gb)}
         ka, kb = int(success_mask(ga).sum()), int(success_mask(gb).sum())
         d, lo, hi = proportion_difference(ka, len(ga), kb, len(gb))
         rows.append(
@@ -122,8 +122,6 @@ def compare_tables(a: pd.DataFrame, b: pd.DataFrame, seed: int = 0) -> tuple[pd.
             va = float(np.median(sa[stat])) if sa[stat].size else math.nan
             vb = float(np.median(sb[stat])) if sb[stat].size else math.nan
             rows.append({**case, "statistic": stat, "a": va, "b": vb, "difference": d, "low": lo, "high": hi})
-        for row in rows[-4:]:
-            row.update(n_a=len(ga), n_b=len(gb))
     out = pd.DataFrame(rows, columns=[*keys, "statistic", "a", "b", "difference", "low", "high", "n_a", "n_b"])
     finite = np.isfinite(out["low"].to_numpy(float)) & np.isfinite(out["high"].to_numpy(float))
     agree = (out["low"] <= 0) & (out["high"] >= 0)

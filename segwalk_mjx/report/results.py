@@ -127,13 +127,13 @@ def _normalise_trials(df: pd.DataFrame) -> pd.DataFrame:
     return df
 
 
-def load_results(results_dir: str | Path) -> Results:
-    """Read a results directory (complete or not) for reporting."""
+def load_results(results_dir: str | Path, command: str = "report") -> Results:
+    """Read a results directory (complete or not) for reporting; errors name ``command``."""
     path = Path(results_dir)
     store = ResultsDir(path)
     if not path.is_dir() or not any((path / name).exists() for name in (MANIFEST, TRIALS, CHUNKS)):
         what = "is not a directory" if not path.is_dir() else f"holds no {MANIFEST}, {TRIALS} or {CHUNKS}/"
-        raise UserError(f"report: {path} {what}: not a segwalk results directory")
+        raise UserError(f"{command}: {path} {what}: not a segwalk results directory")
     notes = []
     try:
         manifest = json.loads(store.manifest_path.read_text())
@@ -149,7 +149,7 @@ def load_results(results_dir: str | Path) -> Results:
         try:
             df = pd.read_parquet(trials_path)
         except Exception as exc:  # damaged: name it (`segwalk resume` rebuilds it from the chunks)
-            raise UserError(f"report: {trials_path} is damaged ({type(exc).__name__})") from None
+            raise UserError(f"{command}: {trials_path} is damaged ({type(exc).__name__})") from None
     else:
         partial = True
         frames = []
