@@ -28,6 +28,13 @@ def test_cap_is_validated_and_a_zero_cap_keeps_the_sweep_hash():
             _with_physics(contact_cap=bad)
 
 
+def test_bench_rejects_a_bad_cap_before_compiling(capsys):
+    from segwalk_mjx import cli
+
+    assert cli.main(["bench", "--quick", "--contact-cap", "-1"]) == 2
+    assert "bench: physics.contact_cap=-1 must be an integer in [0, 10000]" in capsys.readouterr().err
+
+
 def test_cap_reaches_the_mjx_model_and_not_cpu_mujoco_physics():
     import mujoco
 

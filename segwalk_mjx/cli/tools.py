@@ -19,8 +19,16 @@ def _args_bench(p: argparse.ArgumentParser):
 def cmd_bench(args) -> int:
     from segwalk_mjx.bench.__main__ import settings_from
     from segwalk_mjx.bench.bench import run_bench
+    from segwalk_mjx.model.builder import PhysicsConfig
 
-    run_bench(settings_from(args), args.out)
+    settings = settings_from(args)
+    try:  # the solver settings every row is built with, checked before anything compiles
+        PhysicsConfig(
+            iterations=settings.iterations, ls_iterations=settings.ls_iterations, contact_cap=settings.contact_cap
+        )
+    except ValueError as exc:
+        raise UserError(f"bench: {exc}") from None
+    run_bench(settings, args.out)
     print(f"record written to {args.out}")
     return 0
 
