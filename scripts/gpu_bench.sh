@@ -1,0 +1,25 @@
+#!/usr/bin/env bash
+# The GPU benchmarks docs/BENCHMARKS.md lists as still to measure, in its order, within $1 seconds
+# in all: each record goes to $OUT/<name>.json (its log to $OUT/bench_log.txt); a bench that
+# would not finish in the time left is skipped, not cut off half way.
+# Usage on the device: scripts/gpu_bench.sh SECONDS
+set -uo pipefail
+limit=${1:?seconds}
+export XLA_FLAGS=--xla_gpu_triton_gemm_any=true
+end=$((SECONDS + limit))
+log=$OUT/bench_log.txt
+bench() {  # NAME NEEDED_SECONDS ARGS...
+  local name=$1 need=$2; shift 2
+  local left=$((end - SECONDS))
+  if [ "$left" -lt "$need" ]; then echo "skipped $name: $left s left, needs ~$need" | tee -a "$log"; return; fi
+  echo "== $name ($left s left)" | tee -a "$log"
+  timeout -s INT "$left" python3 -m segwalk_mjx.cli bench "$@" --out "$OUT/$name.json" 2>&1 \
+    | grep -v "import warp\|import mujoco_warp" >> "$log"
+  echo "exit ${PIPESTATUS[0]} after $((SECONDS - (end - left))) s" | tee -a "$log"
+}
+nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee -a "$log"
+bench gpu_3seg 200 --segments 3 --terrains rough --batches 1024 4096 8192 --seconds 1 --cpu-seconds 1
+bench gpu_8seg 200 --segments 8 --terrains rough --batches 1024 4096 --seconds 1 --cpu-seconds 1
+bench gpu_8seg_cap32 90 --segments 8 --terrains rough --batches 4096 --seconds 1 --skip-cpu --contact-cap 32
+bench gpu_3seg_it2 90 --segments 3 --terrains rough --batches 8192 --seconds 1 --skip-cpu --iterations 2 --ls-iterations 4
+tail -60 "$log"
