@@ -41,6 +41,11 @@ def positive_int(text: str) -> int:
     return value
 
 
+def chunk_size_arg(text: str) -> int | str:
+    """``--chunk-size``: an integer >= 1, or ``auto`` (planned from the device's free memory)."""
+    return "auto" if text == "auto" else positive_int(text)
+
+
 def id_list(text: str) -> list[int]:
     try:
         return [int(t) for t in text.split(",") if t.strip()]

@@ -12,6 +12,7 @@ from segwalk_mjx.cli.common import (
     Command,
     add_ray_arg,
     add_runtime_args,
+    chunk_size_arg,
     id_list,
     positive_int,
     print_result,
@@ -26,7 +27,7 @@ from segwalk_mjx.errors import UserError
 def _args_validate(p):
     p.add_argument("sweep", metavar="SWEEP.toml")
     p.add_argument("--trials", type=positive_int, help="override trials per case")
-    p.add_argument("--chunk-size", type=positive_int, help="override the chunk size")
+    p.add_argument("--chunk-size", type=chunk_size_arg, help="override the chunk size (an integer, or 'auto')")
     p.add_argument(
         "--device", choices=("cpu", "gpu"), help="estimate the time on this device kind only (default: every recorded)"
     )
@@ -48,7 +49,7 @@ def _args_run(p):
     p.add_argument("sweep", metavar="SWEEP.toml")
     p.add_argument("--out", required=True, metavar="DIR", help="new results directory")
     p.add_argument("--trials", type=positive_int, help="override trials per case")
-    p.add_argument("--chunk-size", type=positive_int, help="override the chunk size")
+    p.add_argument("--chunk-size", type=chunk_size_arg, help="override the chunk size (an integer, or 'auto')")
     add_runtime_args(p)
     add_ray_arg(p)
     p.add_argument("--nan-trials", type=id_list, default=[], help=argparse.SUPPRESS)  # testing hook

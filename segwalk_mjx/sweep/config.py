@@ -101,7 +101,10 @@ class Sweep:
         self.name: str = s["name"]
         self.seed: int = s["seed"]
         self.trials: int = s["trials"]
-        self.chunk_size: int = s["chunk_size"]
+        # "auto": a provisional size (the benchmarked GPU's plan) until the run plans it for its
+        # device and rebuilds the sweep with that number (engine.plan_auto_chunks).
+        self.chunk_size_auto: bool = s["chunk_size"] == "auto"
+        self.chunk_size: int = 0 if self.chunk_size_auto else s["chunk_size"]
         self.duration_s: float = s["duration_s"]
         self.segments: list[int] = resolved["robot"]["segments"]
         self.terrains: list[str] = resolved["terrain"]["kinds"]
@@ -123,6 +126,12 @@ class Sweep:
         self._case_segments = np.array([c.n_segments for c in cases], dtype=np.int64)
         self._case_terrain = np.array([TERRAIN_CODES[c.terrain] for c in cases], dtype=np.int32)
         self._chunks: list[Chunk] | None = None
+        self.chunk_plan = None  # the ChunkPlan behind an "auto" size
+        if self.chunk_size_auto:
+            from segwalk_mjx.sweep.chunk_plan import nominal_plan
+
+            self.chunk_plan = nominal_plan(self)
+            self.chunk_size = self.chunk_plan.chunk_size
 
     # ---- identity --------------------------------------------------------------------------------
     @property
@@ -316,7 +325,13 @@ class Sweep:
             + (f" ({self.dropped_cases} invalid grid combinations dropped)" if self.dropped_cases else "")
             + f"; trials per case {self.trials}; total trials {self.n_trials}",
             f"  chunks {n_chunks} of {self.chunk_size} trials"
-            + "".join(f"; {n} segments: {k}" for n, k in per_group.items()),
+            + "".join(f"; {n} segments: {k}" for n, k in per_group.items())
+            + (
+                f" (chunk_size auto: planned for a {self.chunk_plan.free_bytes / 1e9:.0f} GB GPU; a run plans it for "
+                "its device)"
+                if self.chunk_plan
+                else ""
+            ),
             f"  compiled simulators {self.compiled_simulators()}; env-steps {self.env_steps():.3g} (incl. padding)",
         ]
         return "\n".join(lines)
@@ -404,7 +419,7 @@ def _physical_defaults(resolved: dict) -> dict[str, float]:
 # Loading and validation.
 
 
-def load_sweep(path, *, trials: int | None = None, chunk_size: int | None = None) -> Sweep:
+def load_sweep(path, *, trials: int | None = None, chunk_size: int | str | None = None) -> Sweep:
     """Read, validate and expand a sweep file; raise SweepError listing every problem."""
     path = Path(path)
     try:
@@ -428,7 +443,7 @@ def sweep_from_dict(
     *,
     name_default: str = "sweep",
     trials: int | None = None,
-    chunk_size: int | None = None,
+    chunk_size: int | str | None = None,
     source: str = "<sweep>",
 ) -> Sweep:
     """Validate and expand a sweep given as a dict (a parsed TOML file or a stored resolved sweep)."""

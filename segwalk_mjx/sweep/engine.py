@@ -212,6 +212,8 @@ def prepare_run_dir(sweep: Sweep, out) -> ResultsDir | dict:
         raise UserError(f"cannot write results directory {p}: it is a file; choose another --out")
     if store.has_manifest():
         m = store.read_manifest()
+        if sweep.chunk_size_auto:  # the same sweep, if it is, ran at the size its run planned
+            sweep = _with_stored_chunk_size(sweep, m)
         if m.get("sweep_hash") != sweep.hash:
             raise UserError(
                 f"--out {p} already holds results of another sweep ({m.get('name')!r}, hash "
@@ -266,6 +268,7 @@ def run_sweep(
     store = prepared
     runtime = runtime or Runtime()
     info = _configure_session(runtime, sweep, log)  # before creating anything: a missing GPU leaves no trace
+    sweep, overrides = plan_auto_chunks(sweep, info, overrides, log)
     info["batch_block"] = batch_blocks(sweep, info.get("platform"))
     info["time_block"] = time_blocks(sweep)
     info["runtime_settings"] = runtime_record(runtime, info)
@@ -286,6 +289,38 @@ def run_sweep(
         return _execute(sweep, store, manifest, nan_trial_ids=nan_trial_ids, progress=progress, log=log)
     finally:
         store.unlock()
+
+
+def plan_auto_chunks(sweep: Sweep, info: dict, overrides: dict | None, log) -> tuple[Sweep, dict]:
+    """``sweep`` at the chunk size planned for the session's device when its size is "auto"
+    (:mod:`segwalk_mjx.sweep.chunk_plan`), and ``overrides`` with that size, so that resume
+    lays out the same chunks; unchanged otherwise."""
+    overrides = dict(overrides or {})
+    if not sweep.chunk_size_auto:
+        return sweep, overrides
+    from segwalk_mjx.sweep import chunk_plan
+
+    platform = info.get("platform") or "cpu"
+    if info.get("ray"):  # the workers' memory is not visible from here
+        free, measured = chunk_plan.NOMINAL_FREE_BYTES.get(platform), False
+    else:
+        free, measured = chunk_plan.free_memory(platform)
+    plan = chunk_plan.plan_chunk_size(sweep, platform, free, measured)
+    planned = with_chunk_size(sweep, plan.chunk_size)
+    planned.chunk_plan = plan
+    log(plan.describe())
+    return planned, {**overrides, "chunk_size": plan.chunk_size}
+
+
+def with_chunk_size(sweep: Sweep, chunk_size: int) -> Sweep:
+    return sweep_from_dict(sweep.resolved, chunk_size=int(chunk_size), source=f"sweep {sweep.name!r}")
+
+
+def _with_stored_chunk_size(sweep: Sweep, manifest: dict) -> Sweep:
+    """An "auto" ``sweep`` at the chunk size of the run in ``manifest`` (as it was when it ran)."""
+    stored = ((manifest.get("sweep") or {}).get("sweep") or {}).get("chunk_size")
+    ok = isinstance(stored, int) and not isinstance(stored, bool) and stored >= 1
+    return with_chunk_size(sweep, stored) if ok else sweep
 
 
 def start_results_dir(
@@ -324,6 +359,8 @@ def start_results_dir(
         "testing": {"nan_trial_ids": sorted(int(i) for i in nan_trial_ids)},
         "sessions": [_new_session(argv, info)],
     }
+    if sweep.chunk_plan is not None:  # why this chunk size ("auto")
+        manifest["chunk_plan"] = sweep.chunk_plan.record()
     if info.get("ray"):  # kept by resume
         manifest["runtime"]["ray"] = info["ray"]["address"]
     manifest["results_depend_on"] = results_depend_on(info, manifest["versions"])
@@ -337,7 +374,9 @@ def start_results_dir(
 
 def _load_same(path: Path, manifest: dict) -> Sweep:
     ov = manifest.get("overrides") or {}
-    return load_sweep(path, trials=ov.get("trials"), chunk_size=ov.get("chunk_size"))
+    sweep = load_sweep(path, trials=ov.get("trials"), chunk_size=ov.get("chunk_size"))
+    # A file that leaves the size to the plan (or ran before "auto" was the default): the run's.
+    return _with_stored_chunk_size(sweep, manifest) if sweep.chunk_size_auto else sweep
 
 
 def resume_sweep(

@@ -7,7 +7,8 @@ defaults are listed. Unknown sections or keys are errors.
 ``[sweep]``
     ``name`` (str, default: file stem), ``description`` (str), ``seed`` (int in [0, 2**32),
     root seed, default 0), ``trials`` (int >= 1, trials per case, default 20), ``chunk_size``
-    (int >= 1, trials simulated at once, default 256), ``duration_s`` (float in (0, 3600], default
+    (int >= 1, trials simulated at once, or "auto", the default: picked from the device's free
+    memory when the run starts, :mod:`segwalk_mjx.sweep.chunk_plan`), ``duration_s`` (float in (0, 3600], default
     20), ``drop_invalid_cases`` (bool, default false: a grid combination that violates a
     parameter constraint, e.g. psi_thres >= psi_max, is an error; true: such cases are left out).
 ``[robot]``
@@ -82,7 +83,7 @@ _SCHEMA: dict[str, dict[str, tuple[str, object]]] = {
         "description": ("str", ""),
         "seed": ("int", 0),
         "trials": ("int", 20),
-        "chunk_size": ("int", 256),
+        "chunk_size": ("int_or_auto", "auto"),
         "duration_s": ("float", 20.0),
         "drop_invalid_cases": ("bool", False),
     },
@@ -148,7 +149,7 @@ class ParamSpec:
 
 
 def resolve_sweep(
-    data: dict, *, name_default: str, trials: int | None, chunk_size: int | None, source: str
+    data: dict, *, name_default: str, trials: int | None, chunk_size: int | str | None, source: str
 ) -> tuple[dict, dict[str, ParamSpec]]:
     """Check ``data`` against the schema: the resolved sections (every key, defaults filled in)
     and the spec of every controller parameter; raise SweepError listing every problem."""
@@ -221,6 +222,10 @@ def _check_type(field: str, kind: str, value, errors: list[str]):
             if not math.isfinite(value):
                 errors.append(f"{field}={value!r} is not finite; expected a finite number")
             return float(value)
+        return value
+    if kind == "int_or_auto":
+        if value != "auto" and not _is_int(value):
+            errors.append(f'{field}={_show(value)} has type {_type_name(value)}; expected an integer >= 1 or "auto"')
         return value
     if kind == "int_list":
         items = value if isinstance(value, list) else [value]
@@ -319,7 +324,7 @@ def _check_ranges(resolved: dict, errors: list[str], bad: set[str]):
         errors.append(f"sweep.seed={s['seed']} outside allowed range [0, {MAX_SEED}]")
     if ok("sweep.trials") and s["trials"] < 1:
         errors.append(f"sweep.trials={s['trials']} must be an integer >= 1")
-    if ok("sweep.chunk_size") and s["chunk_size"] < 1:
+    if ok("sweep.chunk_size") and s["chunk_size"] != "auto" and s["chunk_size"] < 1:
         errors.append(f"sweep.chunk_size={s['chunk_size']} must be an integer >= 1")
     if ok("sweep.duration_s") and not 0 < s["duration_s"] <= 3600:
         errors.append(f"sweep.duration_s={s['duration_s']:g} outside allowed range (0, 3600] s")

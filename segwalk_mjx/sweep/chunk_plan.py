@@ -1,0 +1,134 @@
+"""``sweep.chunk_size = "auto"`` (the default): the trials per chunk, picked when the run starts.
+
+A chunk is one batched rollout, so its size trades throughput (a GPU wants large batches) against
+memory (the batch must fit) and against what a kill loses (one chunk). The plan takes the
+largest size that
+
+1. fits ``MEMORY_FRACTION`` of the free memory of the device the run uses (GPU: its allocator's
+   free bytes; CPU: the host's available RAM), at :func:`bytes_per_trial` per trial;
+2. is at most ``MAX_CHUNK`` of the platform;
+3. is at most the trials of the largest (segments, trial length) group (a chunk holds one
+   group's trials, so a larger one would be padding);
+
+then, among the sizes from that one down to a quarter of it, the largest whose chunks need no
+padding, else the one that pads least (the largest on ties). Why a quarter: ``paper.toml``'s
+groups of 3,000 and 1,000 trials then get 1,000 (none padded) instead of 1,500 (a quarter of the
+work padded); how much rate a GPU loses at a smaller batch is the card's (``segwalk bench
+--batches``), and is not modelled here. ``segwalk validate`` shows the plan for the benchmarked GPU; ``segwalk run``
+records the size it used as an override, as ``--chunk-size N`` would, so ``segwalk resume``
+lays out the same chunks (and the manifest's ``chunk_plan`` says why that size).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+
+AUTO = "auto"
+
+# Per-trial peak device memory of the engine's rollout, measured by `segwalk bench` on one H100
+# (row a, rough terrain, 1 s): 747 kB at 3 segments (docs/bench/h100_3seg_rough.json) and 869 kB
+# at 8 (h100_8seg_rough.json). A line through both, less their 25-sample observation record.
+STATE_BYTES_BASE = 674_000.0  # B per trial
+STATE_BYTES_PER_SEGMENT = 24_300.0  # B per trial and segment
+# Observation record in memory: 65 B per segment and sample (float32 positions, axes, feet,
+# angles; bool contacts; int8 codes), 13 B per sample (ground height, flags).
+OBS_SEGMENT_SAMPLE_BYTES, OBS_SAMPLE_BYTES = 65, 13
+# The record is held twice on the host (the chunk being summarised while the next one returns).
+HOST_RECORD_COPIES = 2
+
+MEMORY_FRACTION = 0.6  # of the free memory; XLA needs working room beyond the measured peak
+MAX_CHUNK = {
+    # H100, 3 segments: 16,384 trials ran 11% faster than 8,192 (issue 12's table), for chunks
+    # twice as long to lose on a kill; larger batches were not measured.
+    "gpu": 8192,
+    # CPU runs a chunk in fixed sub-batches (sim.rollout.CPU_BATCH_BLOCK), so its size only sets
+    # the files and what a kill loses; 256 was the fixed default before this plan.
+    "cpu": 256,
+}
+NOMINAL_FREE_BYTES = {"gpu": 80e9}  # the benchmarked H100, for validate and for a Ray cluster's workers
+
+
+@dataclasses.dataclass(frozen=True)
+class ChunkPlan:
+    chunk_size: int
+    platform: str  # "cpu" | "gpu"
+    free_bytes: float | None  # what the plan assumed was free (None: not known, no memory limit)
+    measured: bool  # free_bytes was read from the device, not nominal
+    bytes_per_trial: float  # the largest group's, device side
+    limited_by: str  # "memory" | "max_chunk" | "trials": what set the upper bound
+    bound: int  # the upper bound; chunk_size is the size at most this that pads least
+    padding: float  # share of simulated trial-steps that are padding at chunk_size
+
+    def record(self) -> dict:
+        return dataclasses.asdict(self)
+
+    def describe(self) -> str:
+        mem = "unknown memory" if self.free_bytes is None else f"{self.free_bytes / 1e9:.3g} GB of free memory"
+        mem += "" if self.measured or self.free_bytes is None else " (nominal)"
+        why = {
+            "memory": f"{MEMORY_FRACTION:.0%} of {mem} at ~{self.bytes_per_trial / 1e6:.2g} MB per trial",
+            "max_chunk": f"the {self.platform} maximum {MAX_CHUNK[self.platform]} ({mem})",
+            "trials": f"the trials of the largest group ({mem})",
+        }[self.limited_by]
+        return (
+            f"chunk_size auto: {self.chunk_size} trials per chunk on {self.platform} ({self.padding:.0%} padding), "
+            f"at most {self.bound}: {why}"
+        )
+
+
+def bytes_per_trial(n_segments: int, n_samples: int) -> tuple[float, float]:
+    """(device, host) bytes one trial of ``n_segments`` with ``n_samples`` observations needs."""
+    record = n_samples * (OBS_SEGMENT_SAMPLE_BYTES * n_segments + OBS_SAMPLE_BYTES)
+    return STATE_BYTES_BASE + STATE_BYTES_PER_SEGMENT * n_segments + record, HOST_RECORD_COPIES * record
+
+
+def free_memory(platform: str) -> tuple[float | None, bool]:
+    """(free bytes of the first device of ``platform``, whether measured) in this process."""
+    if platform == "cpu":
+        try:
+            return float(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_AVPHYS_PAGES")), True
+        except (ValueError, OSError, AttributeError):
+            return None, False
+    try:
+        import jax
+
+        stats = jax.local_devices()[0].memory_stats() or {}
+        if "bytes_limit" in stats:
+            return float(stats["bytes_limit"] - stats.get("bytes_in_use", 0)), True
+    except Exception:  # a backend without memory statistics: fall back to the nominal card
+        pass
+    return NOMINAL_FREE_BYTES.get(platform), False
+
+
+def plan_chunk_size(sweep, platform: str, free_bytes: float | None = None, measured: bool = False) -> ChunkPlan:
+    """The chunk size of ``sweep`` on ``platform`` with ``free_bytes`` free (module docstring).
+    On CPU the device is the host, so its memory bounds device and host parts together."""
+    from segwalk_mjx.sweep.cost import padding_at
+
+    platform = "cpu" if platform == "cpu" else "gpu"
+    need = 0.0
+    largest = 0
+    for n, duration in sweep.group_keys():
+        samples = sweep.sim_config(n, duration).n_samples
+        device, host = bytes_per_trial(n, samples)
+        need = max(need, device + host if platform == "cpu" else device)
+        largest = max(largest, sum(c.trials for c in sweep.cases if c.n_segments == n and c.duration_s == duration))
+    bounds = {"max_chunk": MAX_CHUNK[platform], "trials": max(1, largest)}
+    if free_bytes is not None:
+        bounds["memory"] = max(1, int(MEMORY_FRACTION * free_bytes // need))
+    limited_by = min(bounds, key=lambda k: (bounds[k], k != "memory"))
+    top = bounds[limited_by]
+    best = (top, padding_at(sweep, top))
+    for size in range(top - 1, max(1, top // 4) - 1, -1):
+        if best[1] == 0.0:
+            break
+        pad = padding_at(sweep, size)
+        if pad < best[1] - 1e-12:
+            best = (size, pad)
+    return ChunkPlan(best[0], platform, free_bytes, measured, need, limited_by, top, best[1])
+
+
+def nominal_plan(sweep) -> ChunkPlan:
+    """The plan ``validate`` shows: the benchmarked GPU with its whole memory free."""
+    return plan_chunk_size(sweep, "gpu", NOMINAL_FREE_BYTES["gpu"], measured=False)
