@@ -91,7 +91,12 @@ def posture(seg_pos: np.ndarray, seg_zaxis: np.ndarray, ground_z: np.ndarray) ->
             ``heading``: ``atan2(x_axis_y, x_axis_x)`` (rad), counter-clockwise from world +x
                 seen from above.
     """
-    origin, x_axis, y_axis, z_axis = body_frame(seg_pos, seg_zaxis)
+    return posture_from_frame(body_frame(seg_pos, seg_zaxis), ground_z)
+
+
+def posture_from_frame(frame: tuple, ground_z: np.ndarray) -> dict[str, np.ndarray]:
+    """:func:`posture` of an already computed ``body_frame`` (origin, x, y, z axes)."""
+    origin, x_axis, y_axis, z_axis = frame
     return {
         "height": origin[..., 2] - np.asarray(ground_z, dtype=np.float64),
         "pitch": np.arcsin(np.clip(x_axis[..., 2], -1.0, 1.0)),

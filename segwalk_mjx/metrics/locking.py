@@ -71,7 +71,7 @@ def _wrap(angle: np.ndarray) -> np.ndarray:
 # Signals and phase differences.
 
 
-def segment_signals(obs: dict) -> np.ndarray:
+def segment_signals(obs: dict, frame: tuple | None = None) -> np.ndarray:
     """The paper's 7-D per-segment signal.
 
     Foot positions are taken relative to their segment and expressed along the body frame's
@@ -81,6 +81,7 @@ def segment_signals(obs: dict) -> np.ndarray:
         obs: observation dict (see :mod:`.gait`); uses ``seg_pos`` (..., T, N, 3),
             ``seg_zaxis`` (..., T, N, 3), ``foot_pos`` (..., T, N, 2, 3) m, ``yaw`` (..., T, N)
             rad and ``roll`` (..., T, N, 2) rad.
+        frame: ``body_frame`` of ``obs`` if the caller has it already (it is the costly part).
 
     Returns:
         (..., N, 7, T) signals, channels in :data:`SIGNAL_CHANNELS` order: left foot x (m),
@@ -91,7 +92,9 @@ def segment_signals(obs: dict) -> np.ndarray:
     foot_pos = np.asarray(obs["foot_pos"], dtype=np.float64)
     yaw = np.asarray(obs["yaw"], dtype=np.float64)
     roll = np.asarray(obs["roll"], dtype=np.float64)
-    _, x_axis, _, z_axis = body_frame(seg_pos, np.asarray(obs["seg_zaxis"], dtype=np.float64))
+    if frame is None:
+        frame = body_frame(seg_pos, np.asarray(obs["seg_zaxis"], dtype=np.float64))
+    _, x_axis, _, z_axis = frame
     relative = foot_pos - seg_pos[..., None, :]  # (..., T, N, 2, 3)
     forward = np.einsum("...tnlk,...tk->...tnl", relative, x_axis)
     up = np.einsum("...tnlk,...tk->...tnl", relative, z_axis)

@@ -10,7 +10,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from segwalk_mjx.metrics.body_frame import body_frame, posture
+from segwalk_mjx.metrics.body_frame import body_frame, posture_from_frame
 from segwalk_mjx.metrics.defaults import (
     DEFAULT_FALL_DURATION_S,
     DEFAULT_FALL_HEIGHT_FRACTION,
@@ -195,7 +195,9 @@ def _summarize_chunk(
     if steady.sum() < 2:
         raise ValueError("transient_s leaves fewer than 2 samples")
 
-    signals = segment_signals(obs)  # (B, N, 7, T)
+    seg_zaxis = np.asarray(obs["seg_zaxis"], dtype=np.float64)
+    frame = body_frame(seg_pos, seg_zaxis)  # once: the signals, the posture and the speed use it
+    signals = segment_signals(obs, frame)  # (B, N, 7, T)
     bad = diverged(obs) | ~np.all(np.isfinite(signals), axis=(1, 2, 3))
     bad |= ~np.all(np.isfinite(seg_pos), axis=(1, 2, 3))
     signals[bad] = 0.0  # keeps the batched transform free of NaN; results are discarded
@@ -215,9 +217,8 @@ def _summarize_chunk(
     contraction = contraction_rate(error, time, period, lock_threshold_rad, hold_periods, start_time)
 
     ground_z = np.broadcast_to(np.asarray(obs["ground_z"], dtype=np.float64), (batch, samples))
-    seg_zaxis = np.asarray(obs["seg_zaxis"], dtype=np.float64)
-    pose = posture(seg_pos, seg_zaxis, ground_z)  # (B, T) each
-    origin, x_axis, _, _ = body_frame(seg_pos[:, steady], seg_zaxis[:, steady])
+    pose = posture_from_frame(frame, ground_z)  # (B, T) each
+    origin, x_axis = frame[0][:, steady], frame[1][:, steady]
     foot_pos = np.asarray(obs["foot_pos"], dtype=np.float64)
     contact = np.asarray(obs["contact"], dtype=bool)
     speed = forward_speed(origin, x_axis, time[steady])
