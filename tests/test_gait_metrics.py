@@ -285,6 +285,12 @@ def test_summarize_batch_synthetic(trained_phaser):
     )
     for key in SUMMARY_KEYS:
         np.testing.assert_allclose(chunked[key], summary[key], rtol=1e-6, atol=1e-6)
+    # Chunks summarised in threads: the same records bit for bit as one after the other.
+    chunk_options = dict(nominal_height=HEIGHT_M, body_length=0.8, transient_s=5.0, chunk_trials=1)
+    serial = summarize_batch(obs, trained_phaser, phase_backend="numpy", threads=1, **chunk_options)
+    threaded = summarize_batch(obs, trained_phaser, phase_backend="numpy", threads=4, **chunk_options)
+    for key in SUMMARY_KEYS:
+        np.testing.assert_array_equal(threaded[key], serial[key], err_msg=key)
     # The single-trial summary is the same record.
     record = summarize_trial(
         single(obs, 2), trained_phaser, nominal_height=HEIGHT_M, body_length=0.8, transient_s=5.0, phase_backend="numpy"

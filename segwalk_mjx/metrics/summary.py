@@ -6,6 +6,8 @@ locking) and :mod:`.locomotion` (speed, posture, falls) on the observation dict 
 
 from __future__ import annotations
 
+import concurrent.futures
+import os
 from collections.abc import Sequence
 
 import numpy as np
@@ -91,6 +93,7 @@ def summarize_batch(
     start_time: float = 0.0,
     chunk_trials: int = 256,
     phase_backend: str = "auto",
+    threads: int | None = None,
 ) -> dict[str, np.ndarray]:
     """Gait statistics of a batch of trials, one record per trial.
 
@@ -121,6 +124,9 @@ def summarize_batch(
             take ``chunk_trials * N * 7 * T * 8`` bytes, several times over in temporaries).
         phase_backend: backend of :meth:`Phaser.phase_batch` (``"auto"``, ``"jax"``,
             ``"numpy"``).
+        threads: chunks summarised at once in threads (numpy and LAPACK release the GIL); None:
+            half the host's cores. Each chunk is computed alone either way, so the numbers do
+            not depend on it.
 
     Returns:
         dict of (B,) arrays keyed by :data:`SUMMARY_KEYS`: ``speed_mps``,
@@ -154,11 +160,17 @@ def summarize_batch(
         raise ValueError("summarize_batch expects seg_pos of shape (B, T, N, 3)")
     batch = seg_pos.shape[0]
     if batch > chunk_trials:
-        chunks = []
+        parts = []
         for start in range(0, batch, chunk_trials):
             part = {key: _batch_slice(value, batch, start, start + chunk_trials) for key, value in obs.items()}
             part["time"] = time
-            chunks.append(_summarize_chunk(part, phaser, **options))
+            parts.append(part)
+        workers = min(len(parts), threads if threads is not None else max(1, (os.cpu_count() or 1) // 2))
+        if workers > 1:
+            with concurrent.futures.ThreadPoolExecutor(workers, thread_name_prefix="segwalk-summary") as pool:
+                chunks = list(pool.map(lambda part: _summarize_chunk(part, phaser, **options), parts))
+        else:
+            chunks = [_summarize_chunk(part, phaser, **options) for part in parts]
         return {key: np.concatenate([c[key] for c in chunks]) for key in SUMMARY_KEYS}
     return _summarize_chunk(obs, phaser, **options)
 
