@@ -6,11 +6,13 @@ locking) and :mod:`.locomotion` (speed, posture, falls) on the observation dict 
 
 from __future__ import annotations
 
+import concurrent.futures
+import os
 from collections.abc import Sequence
 
 import numpy as np
 
-from segwalk_mjx.metrics.body_frame import body_frame, posture
+from segwalk_mjx.metrics.body_frame import body_frame, posture_from_frame
 from segwalk_mjx.metrics.defaults import (
     DEFAULT_FALL_DURATION_S,
     DEFAULT_FALL_HEIGHT_FRACTION,
@@ -91,6 +93,7 @@ def summarize_batch(
     start_time: float = 0.0,
     chunk_trials: int = 256,
     phase_backend: str = "auto",
+    threads: int | None = None,
 ) -> dict[str, np.ndarray]:
     """Gait statistics of a batch of trials, one record per trial.
 
@@ -121,6 +124,9 @@ def summarize_batch(
             take ``chunk_trials * N * 7 * T * 8`` bytes, several times over in temporaries).
         phase_backend: backend of :meth:`Phaser.phase_batch` (``"auto"``, ``"jax"``,
             ``"numpy"``).
+        threads: chunks summarised at once in threads (numpy and LAPACK release the GIL); None:
+            half the host's cores. Each chunk is computed alone either way, so the numbers do
+            not depend on it.
 
     Returns:
         dict of (B,) arrays keyed by :data:`SUMMARY_KEYS`: ``speed_mps``,
@@ -154,11 +160,17 @@ def summarize_batch(
         raise ValueError("summarize_batch expects seg_pos of shape (B, T, N, 3)")
     batch = seg_pos.shape[0]
     if batch > chunk_trials:
-        chunks = []
+        parts = []
         for start in range(0, batch, chunk_trials):
             part = {key: _batch_slice(value, batch, start, start + chunk_trials) for key, value in obs.items()}
             part["time"] = time
-            chunks.append(_summarize_chunk(part, phaser, **options))
+            parts.append(part)
+        workers = min(len(parts), threads if threads is not None else max(1, (os.cpu_count() or 1) // 2))
+        if workers > 1:
+            with concurrent.futures.ThreadPoolExecutor(workers, thread_name_prefix="segwalk-summary") as pool:
+                chunks = list(pool.map(lambda part: _summarize_chunk(part, phaser, **options), parts))
+        else:
+            chunks = [_summarize_chunk(part, phaser, **options) for part in parts]
         return {key: np.concatenate([c[key] for c in chunks]) for key in SUMMARY_KEYS}
     return _summarize_chunk(obs, phaser, **options)
 
@@ -195,7 +207,9 @@ def _summarize_chunk(
     if steady.sum() < 2:
         raise ValueError("transient_s leaves fewer than 2 samples")
 
-    signals = segment_signals(obs)  # (B, N, 7, T)
+    seg_zaxis = np.asarray(obs["seg_zaxis"], dtype=np.float64)
+    frame = body_frame(seg_pos, seg_zaxis)  # once: the signals, the posture and the speed use it
+    signals = segment_signals(obs, frame)  # (B, N, 7, T)
     bad = diverged(obs) | ~np.all(np.isfinite(signals), axis=(1, 2, 3))
     bad |= ~np.all(np.isfinite(seg_pos), axis=(1, 2, 3))
     signals[bad] = 0.0  # keeps the batched transform free of NaN; results are discarded
@@ -215,9 +229,8 @@ def _summarize_chunk(
     contraction = contraction_rate(error, time, period, lock_threshold_rad, hold_periods, start_time)
 
     ground_z = np.broadcast_to(np.asarray(obs["ground_z"], dtype=np.float64), (batch, samples))
-    seg_zaxis = np.asarray(obs["seg_zaxis"], dtype=np.float64)
-    pose = posture(seg_pos, seg_zaxis, ground_z)  # (B, T) each
-    origin, x_axis, _, _ = body_frame(seg_pos[:, steady], seg_zaxis[:, steady])
+    pose = posture_from_frame(frame, ground_z)  # (B, T) each
+    origin, x_axis = frame[0][:, steady], frame[1][:, steady]
     foot_pos = np.asarray(obs["foot_pos"], dtype=np.float64)
     contact = np.asarray(obs["contact"], dtype=bool)
     speed = forward_speed(origin, x_axis, time[steady])
