@@ -11,9 +11,10 @@ import pytest
 
 from segwalk_mjx.errors import SweepError
 from segwalk_mjx.sweep import chunk_plan
+from segwalk_mjx.sweep.chunk_plan import with_chunk_size
 from segwalk_mjx.sweep.config import load_sweep, sweep_from_dict
 from segwalk_mjx.sweep.cost import padding_at
-from segwalk_mjx.sweep.engine import _load_same, with_chunk_size
+from segwalk_mjx.sweep.engine import _load_same
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -220,3 +220,16 @@ def format_status(info: dict) -> str:
             f"  last session: {sess['chunks']} chunks in {_fmt_s(sess['wall_s'])} ({rate * 60:.3g} chunks/min)"
         )
     return "\n".join(lines)
+
+
+def diff_resolved(a: dict, b: dict, prefix: str = "") -> list[str]:
+    """Differences of two resolved sweeps, one "key old -> new" per leaf."""
+    out = []
+    for k in sorted(set(a) | set(b)):
+        key = f"{prefix}{k}"
+        va, vb = a.get(k, "<unset>"), b.get(k, "<unset>")
+        if isinstance(va, dict) and isinstance(vb, dict) and not ({"range", "uniform"} & (set(va) | set(vb))):
+            out += diff_resolved(va, vb, key + ".")
+        elif va != vb:
+            out.append(f"{key} {va!r} -> {vb!r}")
+    return out

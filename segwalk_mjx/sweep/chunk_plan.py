@@ -23,6 +23,10 @@ from __future__ import annotations
 
 import dataclasses
 import os
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from segwalk_mjx.sweep.config import Sweep
 
 AUTO = "auto"
 
@@ -132,3 +136,35 @@ def plan_chunk_size(sweep, platform: str, free_bytes: float | None = None, measu
 def nominal_plan(sweep) -> ChunkPlan:
     """The plan ``validate`` shows: the benchmarked GPU with its whole memory free."""
     return plan_chunk_size(sweep, "gpu", NOMINAL_FREE_BYTES["gpu"], measured=False)
+
+
+def plan_auto_chunks(sweep: Sweep, info: dict, overrides: dict | None, log) -> tuple[Sweep, dict]:
+    """``sweep`` at the chunk size planned for the session's device when its size is "auto"
+    (:mod:`segwalk_mjx.sweep.chunk_plan`), and ``overrides`` with that size, so that resume
+    lays out the same chunks; unchanged otherwise."""
+    overrides = dict(overrides or {})
+    if not sweep.chunk_size_auto:
+        return sweep, overrides
+    platform = info.get("platform") or "cpu"
+    if info.get("ray"):  # the workers' memory is not visible from here
+        free, measured = NOMINAL_FREE_BYTES.get(platform), False
+    else:
+        free, measured = free_memory(platform)
+    plan = plan_chunk_size(sweep, platform, free, measured)
+    planned = with_chunk_size(sweep, plan.chunk_size)
+    planned.chunk_plan = plan
+    log(plan.describe())
+    return planned, {**overrides, "chunk_size": plan.chunk_size}
+
+
+def with_chunk_size(sweep: Sweep, chunk_size: int) -> Sweep:
+    from segwalk_mjx.sweep.config import sweep_from_dict
+
+    return sweep_from_dict(sweep.resolved, chunk_size=int(chunk_size), source=f"sweep {sweep.name!r}")
+
+
+def with_stored_chunk_size(sweep: Sweep, manifest: dict) -> Sweep:
+    """An "auto" ``sweep`` at the chunk size of the run in ``manifest`` (as it was when it ran)."""
+    stored = ((manifest.get("sweep") or {}).get("sweep") or {}).get("chunk_size")
+    ok = isinstance(stored, int) and not isinstance(stored, bool) and stored >= 1
+    return with_chunk_size(sweep, stored) if ok else sweep

@@ -101,8 +101,7 @@ class Sweep:
         self.name: str = s["name"]
         self.seed: int = s["seed"]
         self.trials: int = s["trials"]
-        # "auto": a provisional size (the benchmarked GPU's plan) until the run plans it for its
-        # device and rebuilds the sweep with that number (engine.plan_auto_chunks).
+        # "auto": the benchmarked GPU's plan until a run plans it (chunk_plan.plan_auto_chunks).
         self.chunk_size_auto: bool = s["chunk_size"] == "auto"
         self.chunk_size: int = 0 if self.chunk_size_auto else s["chunk_size"]
         self.duration_s: float = s["duration_s"]
@@ -326,12 +325,7 @@ class Sweep:
             + f"; trials per case {self.trials}; total trials {self.n_trials}",
             f"  chunks {n_chunks} of {self.chunk_size} trials"
             + "".join(f"; {n} segments: {k}" for n, k in per_group.items())
-            + (
-                f" (chunk_size auto: planned for a {self.chunk_plan.free_bytes / 1e9:.0f} GB GPU; a run plans it for "
-                "its device)"
-                if self.chunk_plan
-                else ""
-            ),
+            + (" (chunk_size auto: planned for a 80 GB GPU; a run plans it for its device)" if self.chunk_plan else ""),
             f"  compiled simulators {self.compiled_simulators()}; env-steps {self.env_steps():.3g} (incl. padding)",
         ]
         return "\n".join(lines)

@@ -62,7 +62,8 @@ from pathlib import Path
 
 import numpy as np
 
-from segwalk_mjx.sweep.checks import _copy_restorable, _repair_text, check_results
+from segwalk_mjx.sweep.checks import _copy_restorable, _repair_text, check_results, diff_resolved
+from segwalk_mjx.sweep.chunk_plan import plan_auto_chunks, with_stored_chunk_size
 from segwalk_mjx.sweep.config import Sweep, SweepError, UserError, load_sweep, sweep_from_dict, sweep_hash
 from segwalk_mjx.sweep.runner import _Run
 from segwalk_mjx.sweep.runtime import (
@@ -85,18 +86,6 @@ from segwalk_mjx.sweep.store import (
     check_file,
     now_iso,
 )
-
-
-def _diff_resolved(a: dict, b: dict, prefix: str = "") -> list[str]:
-    out = []
-    for k in sorted(set(a) | set(b)):
-        key = f"{prefix}{k}"
-        va, vb = a.get(k, "<unset>"), b.get(k, "<unset>")
-        if isinstance(va, dict) and isinstance(vb, dict) and not ({"range", "uniform"} & (set(va) | set(vb))):
-            out += _diff_resolved(va, vb, key + ".")
-        elif va != vb:
-            out.append(f"{key} {va!r} -> {vb!r}")
-    return out
 
 
 def _finalize(sweep: Sweep, store: ResultsDir):
@@ -213,7 +202,7 @@ def prepare_run_dir(sweep: Sweep, out) -> ResultsDir | dict:
     if store.has_manifest():
         m = store.read_manifest()
         if sweep.chunk_size_auto:  # the same sweep, if it is, ran at the size its run planned
-            sweep = _with_stored_chunk_size(sweep, m)
+            sweep = with_stored_chunk_size(sweep, m)
         if m.get("sweep_hash") != sweep.hash:
             raise UserError(
                 f"--out {p} already holds results of another sweep ({m.get('name')!r}, hash "
@@ -291,38 +280,6 @@ def run_sweep(
         store.unlock()
 
 
-def plan_auto_chunks(sweep: Sweep, info: dict, overrides: dict | None, log) -> tuple[Sweep, dict]:
-    """``sweep`` at the chunk size planned for the session's device when its size is "auto"
-    (:mod:`segwalk_mjx.sweep.chunk_plan`), and ``overrides`` with that size, so that resume
-    lays out the same chunks; unchanged otherwise."""
-    overrides = dict(overrides or {})
-    if not sweep.chunk_size_auto:
-        return sweep, overrides
-    from segwalk_mjx.sweep import chunk_plan
-
-    platform = info.get("platform") or "cpu"
-    if info.get("ray"):  # the workers' memory is not visible from here
-        free, measured = chunk_plan.NOMINAL_FREE_BYTES.get(platform), False
-    else:
-        free, measured = chunk_plan.free_memory(platform)
-    plan = chunk_plan.plan_chunk_size(sweep, platform, free, measured)
-    planned = with_chunk_size(sweep, plan.chunk_size)
-    planned.chunk_plan = plan
-    log(plan.describe())
-    return planned, {**overrides, "chunk_size": plan.chunk_size}
-
-
-def with_chunk_size(sweep: Sweep, chunk_size: int) -> Sweep:
-    return sweep_from_dict(sweep.resolved, chunk_size=int(chunk_size), source=f"sweep {sweep.name!r}")
-
-
-def _with_stored_chunk_size(sweep: Sweep, manifest: dict) -> Sweep:
-    """An "auto" ``sweep`` at the chunk size of the run in ``manifest`` (as it was when it ran)."""
-    stored = ((manifest.get("sweep") or {}).get("sweep") or {}).get("chunk_size")
-    ok = isinstance(stored, int) and not isinstance(stored, bool) and stored >= 1
-    return with_chunk_size(sweep, stored) if ok else sweep
-
-
 def start_results_dir(
     sweep: Sweep,
     store: ResultsDir,
@@ -376,7 +333,7 @@ def _load_same(path: Path, manifest: dict) -> Sweep:
     ov = manifest.get("overrides") or {}
     sweep = load_sweep(path, trials=ov.get("trials"), chunk_size=ov.get("chunk_size"))
     # A file that leaves the size to the plan (or ran before "auto" was the default): the run's.
-    return _with_stored_chunk_size(sweep, manifest) if sweep.chunk_size_auto else sweep
+    return with_stored_chunk_size(sweep, manifest) if sweep.chunk_size_auto else sweep
 
 
 def resume_sweep(
@@ -429,7 +386,7 @@ def resume_sweep(
                 ]
             ) from None
         if other.hash != want:
-            diff = _diff_resolved(sweep.resolved, other.resolved)
+            diff = diff_resolved(sweep.resolved, other.resolved)
             raise UserError(
                 f"resume: {what} {path} changed since the run started (hash {want[:12]} -> {other.hash[:12]}: "
                 + ", ".join(diff[:6])
