@@ -18,8 +18,8 @@ bench() {  # NAME NEEDED_SECONDS ARGS...
   echo "exit ${PIPESTATUS[0]} after $((SECONDS - (end - left))) s" | tee -a "$log"
 }
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee -a "$log"
-bench gpu_3seg 200 --segments 3 --terrains rough --batches 1024 4096 8192 --seconds 1 --cpu-seconds 1
-bench gpu_8seg 200 --segments 8 --terrains rough --batches 1024 4096 --seconds 1 --cpu-seconds 1
-bench gpu_8seg_cap32 90 --segments 8 --terrains rough --batches 4096 --seconds 1 --skip-cpu --contact-cap 32
-bench gpu_3seg_it2 90 --segments 3 --terrains rough --batches 8192 --seconds 1 --skip-cpu --iterations 2 --ls-iterations 4
+bench gpu_3seg 140 --segments 3 --terrains rough --batches 1024 4096 8192 --seconds 1 --cpu-seconds 1
+bench gpu_8seg 140 --segments 8 --terrains rough --batches 1024 4096 --seconds 1 --cpu-seconds 1
+bench gpu_8seg_cap32 70 --segments 8 --terrains rough --batches 4096 --seconds 1 --skip-cpu --contact-cap 32
+bench gpu_3seg_it2 70 --segments 3 --terrains rough --batches 8192 --seconds 1 --skip-cpu --iterations 2 --ls-iterations 4
 tail -60 "$log"
