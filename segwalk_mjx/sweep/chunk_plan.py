@@ -28,8 +28,6 @@ from typing import TYPE_CHECKING
 if TYPE_CHECKING:
     from segwalk_mjx.sweep.config import Sweep
 
-AUTO = "auto"
-
 # Per-trial peak device memory of the engine's rollout, measured by `segwalk bench` on one H100
 # (row a, rough terrain, 1 s): 747 kB at 3 segments (docs/bench/h100_3seg_rough.json) and 869 kB
 # at 8 (h100_8seg_rough.json). A line through both, less their 25-sample observation record.
@@ -67,6 +65,9 @@ class ChunkPlan:
     def record(self) -> dict:
         return dataclasses.asdict(self)
 
+    def describe_nominal(self) -> str:
+        return f"planned for a {self.free_bytes / 1e9:.0f} GB GPU; a run plans it for its device"
+
     def describe(self) -> str:
         mem = "unknown memory" if self.free_bytes is None else f"{self.free_bytes / 1e9:.3g} GB of free memory"
         mem += "" if self.measured or self.free_bytes is None else " (nominal)"
@@ -81,9 +82,14 @@ class ChunkPlan:
         )
 
 
+def record_bytes(n_segments: int, n_samples: float) -> float:
+    """Bytes of one trial's observation record in memory."""
+    return n_samples * (OBS_SEGMENT_SAMPLE_BYTES * n_segments + OBS_SAMPLE_BYTES)
+
+
 def bytes_per_trial(n_segments: int, n_samples: int) -> tuple[float, float]:
     """(device, host) bytes one trial of ``n_segments`` with ``n_samples`` observations needs."""
-    record = n_samples * (OBS_SEGMENT_SAMPLE_BYTES * n_segments + OBS_SAMPLE_BYTES)
+    record = record_bytes(n_segments, n_samples)
     return STATE_BYTES_BASE + STATE_BYTES_PER_SEGMENT * n_segments + record, HOST_RECORD_COPIES * record
 
 
@@ -108,7 +114,7 @@ def free_memory(platform: str) -> tuple[float | None, bool]:
 def plan_chunk_size(sweep, platform: str, free_bytes: float | None = None, measured: bool = False) -> ChunkPlan:
     """The chunk size of ``sweep`` on ``platform`` with ``free_bytes`` free (module docstring).
     On CPU the device is the host, so its memory bounds device and host parts together."""
-    from segwalk_mjx.sweep.cost import padding_at
+    from segwalk_mjx.sweep.cost import least_padding_chunk_size
 
     platform = "cpu" if platform == "cpu" else "gpu"
     need = 0.0
@@ -123,14 +129,8 @@ def plan_chunk_size(sweep, platform: str, free_bytes: float | None = None, measu
         bounds["memory"] = max(1, int(MEMORY_FRACTION * free_bytes // need))
     limited_by = min(bounds, key=lambda k: (bounds[k], k != "memory"))
     top = bounds[limited_by]
-    best = (top, padding_at(sweep, top))
-    for size in range(top - 1, max(1, top // 4) - 1, -1):
-        if best[1] == 0.0:
-            break
-        pad = padding_at(sweep, size)
-        if pad < best[1] - 1e-12:
-            best = (size, pad)
-    return ChunkPlan(best[0], platform, free_bytes, measured, need, limited_by, top, best[1])
+    size, padding = least_padding_chunk_size(sweep, top, top // 4)
+    return ChunkPlan(size, platform, free_bytes, measured, need, limited_by, top, padding)
 
 
 def nominal_plan(sweep) -> ChunkPlan:

@@ -325,7 +325,7 @@ class Sweep:
             + f"; trials per case {self.trials}; total trials {self.n_trials}",
             f"  chunks {n_chunks} of {self.chunk_size} trials"
             + "".join(f"; {n} segments: {k}" for n, k in per_group.items())
-            + (" (chunk_size auto: planned for a 80 GB GPU; a run plans it for its device)" if self.chunk_plan else ""),
+            + (f" (chunk_size auto: {self.chunk_plan.describe_nominal()})" if self.chunk_plan else ""),
             f"  compiled simulators {self.compiled_simulators()}; env-steps {self.env_steps():.3g} (incl. padding)",
         ]
         return "\n".join(lines)

@@ -24,6 +24,8 @@ import math
 import os
 from pathlib import Path
 
+from segwalk_mjx.sweep.chunk_plan import record_bytes
+
 TABLE_FILE_BYTES, TABLE_ROW_BYTES = 26_000, 315
 SERIES_FILE_BYTES, SERIES_SEGMENT_SAMPLE_BYTES, SERIES_SAMPLE_BYTES = 8_500, 65, 13
 PHASER_BYTES = 5_300
@@ -149,17 +151,19 @@ def padding_at(sweep, chunk_size: int) -> float:
     return 1.0 - real / padded if padded else 0.0
 
 
-def least_padding_chunk_size(sweep) -> tuple[int, float]:
-    """(chunk size, its padding) with the least padding among sizes from the sweep's down to half
-    of it (the largest such size on ties: fewer chunks): a smaller batch that wastes nothing."""
-    top = sweep.chunk_size
+def least_padding_chunk_size(sweep, top: int | None = None, lowest: int | None = None) -> tuple[int, float]:
+    """(chunk size, its padding) with the least padding among sizes from ``top`` (the sweep's)
+    down to ``lowest`` (half of ``top``), the largest such size on ties (fewer chunks): a
+    smaller batch that wastes nothing."""
+    top = sweep.chunk_size if top is None else top
+    lowest = max(1, top // 2) if lowest is None else max(1, lowest)
     best = (top, padding_at(sweep, top))
-    for size in range(top - 1, max(1, top // 2) - 1, -1):
+    for size in range(top - 1, lowest - 1, -1):
+        if best[1] == 0.0:
+            break
         pad = padding_at(sweep, size)
         if pad < best[1] - 1e-12:
             best = (size, pad)
-        if best[1] == 0.0:
-            break
     return best
 
 
@@ -237,7 +241,7 @@ def time_estimates(sweep, cost: Cost, platform: str | None = None, rates=None) -
             if per_env:
                 # The benchmark's per-env peak holds its own observation record; add the rest.
                 extra = g.samples_per_trial * max(0.0, 1.0 - row.seconds / g.duration_s)
-                b = cost.chunk_size * (per_env[0] + extra * (SERIES_SEGMENT_SAMPLE_BYTES * g.n_segments + 13))
+                b = cost.chunk_size * (per_env[0] + record_bytes(g.n_segments, extra))
                 bytes_per_chunk = max(bytes_per_chunk or 0.0, b)
         device = mine[0].device + (f", {mine[0].host_cpus} cores" if plat == "cpu" and mine[0].host_cpus else "")
         detail = "; ".join(parts) + "; " + ", ".join(sorted(set(sources)))
