@@ -32,7 +32,7 @@ if TYPE_CHECKING:
 # (row a, rough terrain, 1 s): 747 kB at 3 segments (docs/bench/h100_3seg_rough.json) and 869 kB
 # at 8 (h100_8seg_rough.json). A line through both, less their 25-sample observation record.
 STATE_BYTES_BASE = 674_000.0  # B per trial
-STATE_BYTES_PER_SEGMENT = 24_300.0  # B per trial and segment
+STATE_BYTES_PER_SEGMENT = 22_600.0  # B per trial and segment
 # Observation record in memory: 65 B per segment and sample (float32 positions, axes, feet,
 # angles; bool contacts; int8 codes), 13 B per sample (ground height, flags).
 OBS_SEGMENT_SAMPLE_BYTES, OBS_SAMPLE_BYTES = 65, 13
