@@ -49,7 +49,8 @@ def test_memory_bounds_the_chunk_and_padding_is_then_minimised():
     sweep = _sweep()  # groups of 200 trials (20 s) and 100 (45 s) per robot
     device, host = chunk_plan.bytes_per_trial(8, sweep.sim_config(8, 45.0).n_samples)
     assert host > 0 and device > chunk_plan.STATE_BYTES_BASE
-    free = 150 * device / chunk_plan.MEMORY_FRACTION  # room for 150 trials of the largest kind
+    # Room for 150 trials of the largest kind, in each of the chunks a GPU holds at once.
+    free = 150 * chunk_plan.CHUNKS_ON_DEVICE * device / chunk_plan.MEMORY_FRACTION
     plan = chunk_plan.plan_chunk_size(sweep, "gpu", free, measured=True)
     assert plan.limited_by == "memory" and plan.bound == 150
     # 100 trials: the 200-trial groups take two chunks, the 100-trial ones one; nothing padded.

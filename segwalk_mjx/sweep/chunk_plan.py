@@ -5,7 +5,8 @@ memory (the batch must fit) and against what a kill loses (one chunk). The plan 
 largest size that
 
 1. fits ``MEMORY_FRACTION`` of the free memory of the device the run uses (GPU: its allocator's
-   free bytes; CPU: the host's available RAM), at :func:`bytes_per_trial` per trial;
+   free bytes, for ``CHUNKS_ON_DEVICE`` chunks at once; CPU: the host's available RAM), at
+   :func:`bytes_per_trial` per trial;
 2. is at most ``MAX_CHUNK`` of the platform;
 3. is at most the trials of the largest (segments, trial length) group (a chunk holds one
    group's trials, so a larger one would be padding);
@@ -39,6 +40,8 @@ OBS_SEGMENT_SAMPLE_BYTES, OBS_SAMPLE_BYTES = 65, 13
 # The record is held twice on the host (the chunk being summarised while the next one returns).
 HOST_RECORD_COPIES = 2
 
+# Chunks on a GPU at once: the runner queues the next chunk behind the one simulating (overlap).
+CHUNKS_ON_DEVICE = 2
 MEMORY_FRACTION = 0.6  # of the free memory; XLA needs working room beyond the measured peak
 MAX_CHUNK = {
     # H100, 3 segments: 16,384 trials ran 11% faster than 8,192 (issue 12's table), for chunks
@@ -57,7 +60,7 @@ class ChunkPlan:
     platform: str  # "cpu" | "gpu"
     free_bytes: float | None  # what the plan assumed was free (None: not known, no memory limit)
     measured: bool  # free_bytes was read from the device, not nominal
-    bytes_per_trial: float  # the largest group's, device side
+    bytes_per_trial: float  # the largest group's, device side (GPU: times CHUNKS_ON_DEVICE)
     limited_by: str  # "memory" | "max_chunk" | "trials": what set the upper bound
     bound: int  # the upper bound; chunk_size is the size at most this that pads least
     padding: float  # share of simulated trial-steps that are padding at chunk_size
@@ -122,7 +125,7 @@ def plan_chunk_size(sweep, platform: str, free_bytes: float | None = None, measu
     for n, duration in sweep.group_keys():
         samples = sweep.sim_config(n, duration).n_samples
         device, host = bytes_per_trial(n, samples)
-        need = max(need, device + host if platform == "cpu" else device)
+        need = max(need, device + host if platform == "cpu" else CHUNKS_ON_DEVICE * device)
         largest = max(largest, sum(c.trials for c in sweep.cases if c.n_segments == n and c.duration_s == duration))
     bounds = {"max_chunk": MAX_CHUNK[platform], "trials": max(1, largest)}
     if free_bytes is not None:

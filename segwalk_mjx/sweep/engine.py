@@ -21,11 +21,12 @@ Flow of :func:`run_sweep` (``segwalk run``) and :func:`resume_sweep` (``segwalk 
 4. Per chunk: ``trial_keys(seed, ids)``, per-trial parameters, terrain codes -> ``rollout`` ->
    ``summarize_batch`` per case -> rows, written atomically to ``chunks/``, kept time series to
    ``timeseries/``, then one ledger line (fsync). On an accelerator the summary and writes of
-   chunk k run in a worker thread while chunk k+1 simulates (host metrics cost about 10 ms per
-   3-segment trial, a sizeable share of a GPU chunk); on CPU they run inline (``SEGWALK_OVERLAP=0|1``
-   overrides). A kill loses at most the chunks in flight: the one simulating (plus, with overlap,
-   the one being written; with ``chunk_size`` smaller than the calibration block, the chunks
-   holding a case's block, which wait for its Phaser).
+   chunk k run in a worker thread while chunk k+1 simulates, and chunk k+2 is queued on the
+   device behind it (host metrics cost about 10 ms per 3-segment trial, a sizeable share of a GPU
+   chunk); on CPU they run inline (``SEGWALK_OVERLAP=0|1`` overrides). A kill loses at most the
+   chunks in flight: the one simulating (plus, with overlap, the one queued and the one being
+   written; with ``chunk_size`` smaller than the calibration block, the chunks holding a case's
+   block, which wait for its Phaser).
 5. At the end ``trials.parquet`` (all rows sorted by trial_id) and the completed manifest.
 
 With ``Runtime.ray`` (``--ray``) steps 2-4 run on a Ray cluster's workers (``ray_backend``); this

@@ -17,6 +17,7 @@ import numpy as np
 from segwalk_mjx.control.params import PARAM_NAMES, ControllerParams
 from segwalk_mjx.errors import ChunkError
 from segwalk_mjx.model import dims
+from segwalk_mjx.sweep.chunk_plan import CHUNKS_ON_DEVICE
 from segwalk_mjx.sweep.config import Chunk, Sweep
 from segwalk_mjx.sweep.runtime import group_simulator
 from segwalk_mjx.sweep.store import ResultsDir, atomic_write_npz, phaser_arrays_failed, phaser_failure_arrays
@@ -350,7 +351,10 @@ class _Run:
             self.calibrate_dedicated(sim, orphan)
         acc: dict[int, dict[int, dict]] = {c: {} for c in need if c not in orphan}
         buffer: list[tuple[Chunk, dict, float]] = []
-        free = list(self.devices or [None])  # devices without a chunk in flight
+        # Launch slots: with overlap each device holds a second chunk queued behind the one it
+        # runs, so it starts the next chunk at once instead of waiting for the host to collect
+        # this one, fit a Phaser and hand it to the writer (a chunk computes the same either way).
+        free = list(self.devices or [None]) * (CHUNKS_ON_DEVICE if self.overlap else 1)
         in_flight: list = []  # (chunk, launched rollout, start time, device), oldest first
         queue = list(pending)
         while queue or in_flight:
