@@ -21,5 +21,6 @@ nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee -a "$log"
 bench gpu_3seg 140 --segments 3 --terrains rough --batches 1024 4096 8192 --seconds 1 --cpu-seconds 1
 bench gpu_8seg 140 --segments 8 --terrains rough --batches 1024 4096 --seconds 1 --cpu-seconds 1
 bench gpu_8seg_cap32 70 --segments 8 --terrains rough --batches 4096 --seconds 1 --skip-cpu --contact-cap 32
+bench gpu_8seg_dense 70 --segments 8 --terrains rough --batches 4096 --seconds 1 --skip-cpu --jacobian dense
 bench gpu_3seg_it2 70 --segments 3 --terrains rough --batches 8192 --seconds 1 --skip-cpu --iterations 2 --ls-iterations 4
 tail -60 "$log"

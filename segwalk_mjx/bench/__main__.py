@@ -20,6 +20,7 @@ def add_arguments(p: argparse.ArgumentParser):
     p.add_argument("--iterations", type=int)
     p.add_argument("--ls-iterations", type=int)
     p.add_argument("--contact-cap", type=int, metavar="N", help="physics.contact_cap of the models (0: none)")
+    p.add_argument("--jacobian", help="physics.jacobian of the models: auto (MuJoCo's rule), dense or sparse")
     p.add_argument("--skip-cpu", action="store_true", help="skip rows (c), (d)")
     p.add_argument("--compile-cache", action="store_true", help="also time cold vs warm-cache compiles")
     p.add_argument("--end-to-end", metavar="SWEEP", help="also row (e): run this sweep file end to end")
@@ -29,7 +30,7 @@ def add_arguments(p: argparse.ArgumentParser):
 
 def settings_from(args) -> BenchSettings:
     kw = dict(QUICK) if args.quick else {}
-    names = ("segments", "terrains", "batches", "seconds", "cpu_seconds", "iterations", "ls_iterations", "contact_cap")
+    names = ("segments", "terrains", "batches", "seconds", "cpu_seconds", "iterations", "ls_iterations", "contact_cap", "jacobian")
     for name in names:
         v = getattr(args, name)
         if v is not None:

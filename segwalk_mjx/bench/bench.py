@@ -42,6 +42,7 @@ class BenchSettings:
     iterations: int = 4
     ls_iterations: int = 8
     contact_cap: int = 0  # physics.contact_cap of every row's model (0: none)
+    jacobian: str = "auto"  # physics.jacobian of every row's model: auto | dense | sparse
     obs_every: int = 20
     skip_cpu: bool = False
     compile_cache: bool = False  # also time cold vs warm persistent-cache compiles (2 subprocesses)
@@ -334,7 +335,9 @@ def run_bench(s: BenchSettings, out_path: str | None = None, log=print) -> dict:
                 json.dump(dict(partial=partial, rows=rows, settings=dataclasses.asdict(s)), f, indent=1, default=float)
 
     for n in s.segments:
-        physics = PhysicsConfig(iterations=s.iterations, ls_iterations=s.ls_iterations, contact_cap=s.contact_cap)
+        physics = PhysicsConfig(
+            iterations=s.iterations, ls_iterations=s.ls_iterations, contact_cap=s.contact_cap, jacobian=s.jacobian
+        )
         robot = RobotConfig(n, physics=physics)
         for terrain in s.terrains:
             case = dict(n_segments=n, terrain=terrain)

@@ -24,7 +24,10 @@ def cmd_bench(args) -> int:
     settings = settings_from(args)
     try:  # the solver settings every row is built with, checked before anything compiles
         PhysicsConfig(
-            iterations=settings.iterations, ls_iterations=settings.ls_iterations, contact_cap=settings.contact_cap
+            iterations=settings.iterations,
+            ls_iterations=settings.ls_iterations,
+            contact_cap=settings.contact_cap,
+            jacobian=settings.jacobian,
         )
     except ValueError as exc:
         raise UserError(f"bench: {exc}") from None
