@@ -30,7 +30,17 @@ def add_arguments(p: argparse.ArgumentParser):
 
 def settings_from(args) -> BenchSettings:
     kw = dict(QUICK) if args.quick else {}
-    names = ("segments", "terrains", "batches", "seconds", "cpu_seconds", "iterations", "ls_iterations", "contact_cap", "jacobian")
+    names = (
+        "segments",
+        "terrains",
+        "batches",
+        "seconds",
+        "cpu_seconds",
+        "iterations",
+        "ls_iterations",
+        "contact_cap",
+        "jacobian",
+    )
     for name in names:
         v = getattr(args, name)
         if v is not None:

@@ -50,6 +50,14 @@ class BenchSettings:
     end_to_end_trials: int | None = None  # trials per case of that sweep (None: the file's)
 
 
+def robot_config(s: BenchSettings, n_segments: int) -> RobotConfig:
+    """The robot every row of ``n_segments`` is built from, with the settings' solver."""
+    physics = PhysicsConfig(
+        iterations=s.iterations, ls_iterations=s.ls_iterations, contact_cap=s.contact_cap, jacobian=s.jacobian
+    )
+    return RobotConfig(n_segments, physics=physics)
+
+
 def _median_time(fn, repeats):
     times = []
     for _ in range(repeats):
@@ -335,10 +343,7 @@ def run_bench(s: BenchSettings, out_path: str | None = None, log=print) -> dict:
                 json.dump(dict(partial=partial, rows=rows, settings=dataclasses.asdict(s)), f, indent=1, default=float)
 
     for n in s.segments:
-        physics = PhysicsConfig(
-            iterations=s.iterations, ls_iterations=s.ls_iterations, contact_cap=s.contact_cap, jacobian=s.jacobian
-        )
-        robot = RobotConfig(n, physics=physics)
+        robot = robot_config(s, n)
         for terrain in s.terrains:
             case = dict(n_segments=n, terrain=terrain)
             for b in s.batches:

@@ -1,0 +1,29 @@
+"""`segwalk bench` solver settings: checked before anything compiles, and carried into every row's
+model (the record's settings say what the rows ran with)."""
+
+import argparse
+
+import mujoco
+
+from segwalk_mjx import cli
+from segwalk_mjx.bench.__main__ import add_arguments, settings_from
+from segwalk_mjx.bench.bench import robot_config
+from segwalk_mjx.model.builder import build_model
+
+
+def _settings(*argv):
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    return settings_from(p.parse_args(list(argv)))
+
+
+def test_bench_rejects_a_bad_jacobian_before_compiling(capsys):
+    assert cli.main(["bench", "--quick", "--jacobian", "dens"]) == 2
+    assert "bench: physics.jacobian='dens' not in ('auto', 'dense', 'sparse')" in capsys.readouterr().err
+
+
+def test_jacobian_setting_reaches_the_model():
+    assert _settings().jacobian == "auto"
+    dense = build_model(robot_config(_settings("--jacobian", "dense", "--iterations", "2"), 8))
+    assert dense.opt.jacobian == mujoco.mjtJacobian.mjJAC_DENSE and dense.opt.iterations == 2
+    assert build_model(robot_config(_settings(), 8)).opt.jacobian == mujoco.mjtJacobian.mjJAC_AUTO
