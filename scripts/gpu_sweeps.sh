@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Run (or resume) several sweeps on the GPU host one after another within $1 seconds in all, then
-# pack every results directory into $OUT in pieces under 15 MB.
+# pack every results directory into $OUT in pieces under 15 MB (also once a minute meanwhile).
 # Usage on the device: scripts/gpu_sweeps.sh SECONDS SWEEP.toml [SWEEP.toml ...]
 # Each sweep's directory is runs/<file stem>_gpu.
 set -uo pipefail
@@ -9,8 +9,22 @@ export XLA_FLAGS=--xla_gpu_triton_gemm_any=true
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
 end=$((SECONDS + limit))
 dirs=()
+# Pack every results directory into $OUT (pieces under 15 MB), replacing the last pack whole.
+pack() {
+  local have=(); for d in "${dirs[@]}"; do [ -d "$d" ] && have+=("$d"); done
+  [ "${#have[@]}" -gt 0 ] || return 0
+  mkdir -p "$OUT/.next" && rm -f "$OUT"/.next/*
+  tar cf - "${have[@]}" 2>/dev/null | gzip -1 | split -b 15m - "$OUT/.next/sweeps_gpu.tgz."
+  local rc=("${PIPESTATUS[@]}")  # tar 1: a file changed while read (a later pack has it whole)
+  [ "${rc[0]}" -le 1 ] && [ "${rc[1]}" -eq 0 ] && [ "${rc[2]}" -eq 0 ] || return 0
+  rm -f "$OUT"/sweeps_gpu.tgz.* && mv "$OUT"/.next/* "$OUT"/ && rmdir "$OUT/.next"
+}
+# If the call is cut off before the end (the device's time ran out), the last minute's pack
+# still comes back: every finished chunk is in it, and resume continues from there.
+for sweep in "$@"; do dirs+=("runs/$(basename "$sweep" .toml)_gpu"); done
+(while sleep 60; do pack; done) & packer=$!
 for sweep in "$@"; do
-  dir=runs/$(basename "$sweep" .toml)_gpu; dirs+=("$dir")
+  dir=runs/$(basename "$sweep" .toml)_gpu
   left=$((end - SECONDS)); [ "$left" -gt 20 ] || { echo "no time left for $sweep"; continue; }
   if [ -f "$dir/manifest.json" ]; then cmd=(resume "$dir"); else cmd=(run "$sweep" --out "$dir"); fi
   echo "== $sweep ($left s left)"
@@ -18,5 +32,6 @@ for sweep in "$@"; do
   echo "exit ${PIPESTATUS[0]}"
   [ -f "$dir/trials.parquet" ] && python3 -m segwalk_mjx.cli report "$dir" 2>&1 | tail -2
 done
-tar cf - "${dirs[@]}" | gzip -1 | split -b 15m - "$OUT/sweeps_gpu.tgz."
+kill "$packer" 2>/dev/null; wait "$packer" 2>/dev/null
+pack
 ls -la "$OUT"
