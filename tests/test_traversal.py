@@ -1,9 +1,10 @@
-"""Whole traversals on CPU: a hexapod crosses the smooth hill through the sweep engine.
+"""Whole traversals on CPU: hexapods cross the smooth hill and the stairs through the sweep engine.
 
 The hill (2.4 m foot to foot, +-13.3 degrees) starts 0.5-0.7 m ahead; a trial counts as
 ``traversed`` when the body centroid ends past ``feature_end("hill")`` = 3.1 m. 45 s at the
 hexapod's 0.1 m/s on flat ground is enough to cross it. One compile of one shape (about 25 s)
-plus 4 trials x 22,500 steps.
+plus 4 trials x 22,500 steps. The stairs (10 up, a landing, 10 down) end by 4.7 m; 70 s, 6
+trials x 35,000 steps (about 2 minutes on 2 cores).
 """
 
 import os
@@ -56,3 +57,30 @@ def test_a_hexapod_crosses_the_hill(hill_table):
     crossed = t["traversed"].to_numpy(bool) & ~t["fell"].to_numpy(bool)
     assert crossed.sum() >= 1, t[["trial_id", "progress_m", "traversed", "fell"]].to_string()
     assert np.nanmedian(t["speed_mps"]) > 0.0
+
+
+# The paper's advice for hard ground (line 219: larger T_rise and T_fall): with Table I's 0.1 s /
+# 0.1 s 6.9% of hexapods cross the stairs without falling on one H100, with T_fall = 0.5 s 38% (50 trials,
+# docs/results/README.md); 6 trials leave a 6% chance that none crosses where the dynamics round
+# differently.
+STAIRS_SWEEP = {
+    "sweep": {"name": "stairs-cpu", "seed": 3, "trials": 6, "chunk_size": 6, "duration_s": 70.0},
+    "robot": {"segments": [3]},
+    "terrain": {"kinds": ["stairs"]},
+    "params": {"t_rise": 0.1, "t_fall": 0.5},
+    "metrics": {"calibration_trials": 6},
+    "output": {"timeseries_trials": 0},
+}
+
+
+def test_a_hexapod_crosses_the_stairs(tmp_path):
+    """Up ten risers, over the landing and down ten: on this CPU trials 0 and 4 of these 6 cross
+    (centroid travel 5.5 m) and the other 4 fall on the way up, within 1.1 m."""
+    os.environ.setdefault("JAX_PLATFORMS", "cpu")
+    out = tmp_path / "run"
+    run_sweep(sweep_from_dict(STAIRS_SWEEP), out, runtime=Runtime(device="cpu"), progress=False, log=lambda _: None)
+    t = pd.read_parquet(out / "trials.parquet")
+    assert not t["diverged"].any()
+    crossed = t["traversed"].to_numpy(bool) & ~t["fell"].to_numpy(bool)
+    assert crossed.sum() >= 1, t[["trial_id", "progress_m", "traversed", "fell"]].to_string()
+    assert (t["progress_m"].to_numpy()[crossed] > feature_end("stairs") - 0.2).all()
