@@ -172,6 +172,8 @@ def test_outputs(env, run4):
     ledger = [json.loads(line) for line in (out / "ledger.jsonl").read_text().splitlines()]
     assert sorted(e["chunk"] for e in ledger) == list(range(manifest["counts"]["chunks"]))
     assert sum(e["trials"] for e in ledger) == N_TRIALS
+    # Each chunk's rollout came back before its rows were written, after it was launched.
+    assert all(e["t"] - e["wall_s"] - 0.01 <= e["collected_t"] <= e["t"] for e in ledger)
     kept = sorted(p.name for p in (out / "timeseries").iterdir())
     assert kept == [f"trial_{t:06d}.npz" for t in (0, 1, 8, 9, 16, 17, 24, 25)]
     with np.load(out / "timeseries" / "trial_000016.npz") as z:

@@ -73,6 +73,7 @@ class _Run:
         self.overlap = overlap  # summarise/write chunk k in a worker thread while chunk k+1 simulates
         self._pool = None
         self._pending_finish = None
+        self.collected_at: dict[int, float] = {}  # chunk id -> when its rollout was back on the host (s)
         self.store = store
         self.manifest = manifest
         self.nan_ids = np.asarray(sorted(set(int(i) for i in nan_trial_ids)), dtype=np.int64)
@@ -308,6 +309,9 @@ class _Run:
             **({"contact_cap_hit": int(frame["contact_cap_hit"].sum())} if "contact_cap_hit" in frame else {}),
             "t": round(time.time(), 3),
             "wall_s": round(time.time() - t0, 3),
+            # Rollout back on the host: the gaps between chunks' collected_t are the device's
+            # pace, t - collected_t the host's share of a chunk (absent for Ray runs).
+            **({"collected_t": self.collected_at.pop(chunk.chunk_id)} if chunk.chunk_id in self.collected_at else {}),
             "session": self.session,
             "files": files,
         }
@@ -363,6 +367,7 @@ class _Run:
                 in_flight.append((chunk, self.launch(sim, chunk.trial_ids, device), time.time(), device))
             chunk, launched, t0, device = in_flight.pop(0)
             obs = self.collect(sim, launched, len(chunk.trial_ids))
+            self.collected_at[chunk.chunk_id] = round(time.time(), 3)
             free.append(device)
             ids = chunk.trial_ids
             for i, tid in enumerate(ids):
