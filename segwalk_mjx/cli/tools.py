@@ -18,17 +18,12 @@ def _args_bench(p: argparse.ArgumentParser):
 
 def cmd_bench(args) -> int:
     from segwalk_mjx.bench.__main__ import settings_from
-    from segwalk_mjx.bench.bench import run_bench
-    from segwalk_mjx.model.builder import PhysicsConfig
+    from segwalk_mjx.bench.bench import robot_config, run_bench
 
     settings = settings_from(args)
-    try:  # the solver settings every row is built with, checked before anything compiles
-        PhysicsConfig(
-            iterations=settings.iterations,
-            ls_iterations=settings.ls_iterations,
-            contact_cap=settings.contact_cap,
-            jacobian=settings.jacobian,
-        )
+    try:  # the robots every row is built from, checked before anything compiles
+        for n in settings.segments:
+            robot_config(settings, n)
     except ValueError as exc:
         raise UserError(f"bench: {exc}") from None
     run_bench(settings, args.out)
