@@ -129,3 +129,34 @@ def test_hill_slope_and_stair_riser_are_per_trial_terrain_parameters():
     assert h[3].max() == pytest.approx(0.25, abs=1e-6)
     # Their largest values still fit the heightfield's elevation range.
     assert terrain.hill_peak(35.0) < GRID.z_max and 10 * 0.05 <= GRID.z_max + 1e-12
+
+
+def test_body_height_is_the_segments_clearance_over_the_stairs_top():
+    """A long robot standing on the stairs' top at its nominal height is not low: the ground of
+    the body height is the mean under the segments, not the ground under their centroid."""
+    from segwalk_mjx.metrics.body_frame import posture
+    from segwalk_mjx.metrics.locomotion import fell
+    from segwalk_mjx.model.dims import SEGMENT_SPACING
+
+    h = terrain.stairs(jax.random.key(5))
+    row = centre_row(h)
+    top = GRID.xs()[row >= row.max() - 1e-6]  # the top's grid columns
+    n, clearance = 8, 0.1  # segments, m above each one's own ground
+    x = 0.5 * (top[0] + top[-1]) + SEGMENT_SPACING * (np.arange(n)[::-1] - (n - 1) / 2)  # head first
+    ground = np.asarray(terrain.height_at(h, x, np.zeros(n)))
+    assert np.ptp(ground) >= 3 * terrain.STAIR_RISER - 1e-6  # the body spans several steps
+    seg_pos = np.stack([x, np.zeros(n), ground + clearance], axis=-1)
+    seg_zaxis = np.tile([0.0, 0.0, 1.0], (n, 1))
+
+    mean_ground = float(terrain.mean_height_under(h, seg_pos[:, 0], seg_pos[:, 1]))
+    assert mean_ground == pytest.approx(ground.mean(), abs=1e-6)
+    pose = posture(seg_pos, seg_zaxis, mean_ground)
+    assert float(pose["height"]) == pytest.approx(clearance, abs=1e-6)
+    # The centroid's own ground would read it more than half its height low, i.e. fallen.
+    centroid_ground = float(terrain.height_at(h, x.mean(), 0.0))
+    assert float(posture(seg_pos, seg_zaxis, centroid_ground)["height"]) < 0.5 * clearance
+
+    time = np.arange(50) * 0.04  # 2 s standing there
+    series = np.full(50, float(pose["height"]))
+    zeros = np.zeros(50)
+    assert not fell(series, zeros, zeros, time, nominal_height=clearance)

@@ -79,8 +79,9 @@ def posture(seg_pos: np.ndarray, seg_zaxis: np.ndarray, ground_z: np.ndarray) ->
     Args:
         seg_pos: (..., N, 3) world positions of the segment frames (m); segment 0 is the head.
         seg_zaxis: (..., N, 3) world z-axes of the segment frames (unit vectors).
-        ground_z: (...) terrain height under the body (m); NaN gives NaN height (e.g. no
-            ground, floating runs).
+        ground_z: (...) mean terrain height under the segments (m), so that the height is the
+            segments' mean clearance (the centroid's own ground reads a long body low over a
+            crest); NaN gives NaN height (e.g. no ground, floating runs).
 
     Returns:
         dict of (...) arrays:

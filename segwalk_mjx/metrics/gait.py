@@ -23,7 +23,7 @@ key            shape             meaning
 ``yaw``        (T, N)            rad, backbone yaw motor angles
 ``roll``       (T, N, 2)         rad, leg roll motor angles
 ``contact``    (T, N, 2)         bool, foot contact
-``ground_z``   (T,)              m, terrain height under the body centroid (NaN: no ground)
+``ground_z``   (T,)              m, mean terrain height under the N segments (NaN: no ground)
 ``diverged``   (T,) or ()        bool, true from the step the trial diverged on (after it the
                                  data are frozen copies), or one flag per trial; a (T,)
                                  ``diverged_series`` takes precedence when present

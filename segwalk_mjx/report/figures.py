@@ -206,7 +206,7 @@ def terrain_panels_figure(
                 col[1].plot(feet[:, 0], feet[:, 1], color=color, lw=0.4, alpha=0.6)
         col[0].plot(v.origin[:, 0], v.origin[:, 2], color="k", lw=1.4, label="body O_G")
         if np.isfinite(v.ground_z).any():
-            col[0].plot(v.origin[:, 0], v.ground_z, color="0.5", lw=0.8, ls="--", label="ground under O_G")
+            col[0].plot(v.origin[:, 0], v.ground_z, color="0.5", lw=0.8, ls="--", label="ground under the segments")
         col[1].plot(v.origin[:, 0], v.origin[:, 1], color="k", lw=1.4)
         col[1].set_aspect("equal", adjustable="datalim")
         col[0].set_xlabel("x (m)", fontsize=8)

@@ -29,7 +29,7 @@ class TrialView:
         time: (T,) s from the trial's start.
         origin: (T, 3) m, body-frame origin O_G (centroid of the segments).
         foot_pos: (T, N, 2, 3) m, foot positions.
-        ground_z: (T,) m, terrain height under the centroid (NaN: no ground).
+        ground_z: (T,) m, mean terrain height under the segments (NaN: no ground).
         height, pitch, roll: (T,) body height (m), pitch and roll (rad) of O_G.
         difference: (T,) rad, even/odd phase difference, or None without a Phaser.
         error: (T,) rad, phase error from anti-phase, or None.

@@ -83,7 +83,7 @@ class Observation(NamedTuple):
     contact: jax.Array  # (N, 2) bool
     yaw_code: jax.Array  # (N,) int8
     leg_code: jax.Array  # (N, 2) int8
-    ground_z: jax.Array  # () m, terrain height under the segment centroid
+    ground_z: jax.Array  # () m, mean terrain height under the N segments
     diverged: jax.Array  # () bool
     qpos: jax.Array | None = None  # (nq,) only with SimConfig.record_qpos
 
@@ -321,7 +321,6 @@ def _observe(cfg: SimConfig, st: TrialState, heights) -> Observation:
     idx, _ = _robot_statics(cfg.robot)
     d = st.data
     seg_pos = d.xpos[idx.seg_body]
-    centroid = seg_pos.mean(axis=0)
     return Observation(
         seg_pos=seg_pos,
         seg_zaxis=d.xmat[idx.seg_body][:, :, 2],
@@ -331,7 +330,7 @@ def _observe(cfg: SimConfig, st: TrialState, heights) -> Observation:
         contact=d.sensordata[idx.touch_adr] > 0.0,
         yaw_code=st.ctrl.yaw_code.astype(jnp.int8),
         leg_code=st.ctrl.leg_code.astype(jnp.int8),
-        ground_z=terrain.height_at(heights, centroid[0], centroid[1], cfg.robot.grid),
+        ground_z=terrain.mean_height_under(heights, seg_pos[:, 0], seg_pos[:, 1], cfg.robot.grid),
         diverged=st.diverged,
         qpos=d.qpos if cfg.record_qpos else None,
     )

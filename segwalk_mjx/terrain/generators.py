@@ -197,6 +197,16 @@ def height_at(heights: jax.Array, x, y, grid: TerrainGrid = DEFAULT_GRID):
     return (1 - ty) * ((1 - tx) * h00 + tx * h01) + ty * ((1 - tx) * h10 + tx * h11)
 
 
+def mean_height_under(heights: jax.Array, x, y, grid: TerrainGrid = DEFAULT_GRID):
+    """Mean terrain height (m) under the points x, y (m), over their last axis.
+
+    The ground a body of several segments stands on: the height under the segments' centroid
+    reads low for a long body over a convex profile (8 segments centred on the stairs' top read
+    about 6 cm low, more than half their standing height, and the fall test took them for fallen).
+    """
+    return height_at(heights, x, y, grid).mean(axis=-1)
+
+
 def heights_numpy(key_seed: int, name: str, grid: TerrainGrid = DEFAULT_GRID) -> np.ndarray:
     """Convenience for CPU users: heights (m) of terrain ``name`` from an integer seed."""
     return np.asarray(terrain_heights(jax.random.key(key_seed), TERRAIN_CODES[name], grid))
