@@ -35,7 +35,8 @@ def test_shipped_sweeps_validate(path):
     if name == "table1":
         assert sweep.n_trials <= 110_000
     if name == "paper":
-        assert sweep.segments == [3, 8] and len(sweep.terrains) == 5 and sweep.trials == 1000
+        # the 8-segment robot first (the sweep file says why)
+        assert sweep.segments == [8, 3] and len(sweep.terrains) == 5 and sweep.trials == 1000
         # whole traversals: hill and stairs run longer; no chunk is padded
         assert {c.terrain: c.duration_s for c in sweep.cases} == {
             "floating": 20.0,
