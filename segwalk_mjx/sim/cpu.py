@@ -86,8 +86,8 @@ class CpuReferenceRunner:
             obs["yaw_code"].append(np.array(yc, np.int8))
             obs["leg_code"].append(np.array(lc, np.int8))
         out = {k: np.stack(v) for k, v in obs.items()}
-        seg_xy = out["seg_pos"][..., :2]
-        out["ground_z"] = np.asarray(terrain.mean_height_under(heights, seg_xy[..., 0], seg_xy[..., 1], cfg.robot.grid))
+        seg = out["seg_pos"]
+        out["ground_z"] = np.asarray(terrain.mean_height_under(heights, seg[..., 0], seg[..., 1], cfg.robot.grid))
         out["time"] = (np.arange(n_samples) + 1) * cfg.sample_dt
         out["diverged"] = bool(~np.isfinite(d.qpos).all())
         return out
