@@ -63,6 +63,19 @@ def test_validate_overrides(capsys, good):
     assert "trials per case 10" in out and "of 3 trials" in out
 
 
+def test_fewer_trials_than_the_files_chunk_plan_a_chunk_size_without_padding(capsys):
+    # paper.toml's chunk_size 1000 at --trials 8 would pad the hill and the stairs 8 -> 1000.
+    code, out, _ = segwalk(capsys, "validate", SWEEPS / "paper.toml", "--trials", 8)
+    assert code == 0
+    assert "chunks 10 of 8 trials" in out and "padding:" not in out and "of them padding" not in out
+    assert "note: --trials 8: the file's chunk_size 1000 is larger than the 24 trials" in out
+    # --chunk-size still wins, and without --trials the file's size stands.
+    code, out, _ = segwalk(capsys, "validate", SWEEPS / "paper.toml", "--trials", 8, "--chunk-size", 24)
+    assert "of 24 trials" in out and "note:" not in out
+    code, out, _ = segwalk(capsys, "validate", SWEEPS / "paper.toml")
+    assert "chunks 10 of 1000 trials" in out and "note:" not in out
+
+
 @pytest.mark.parametrize(
     "body,field",
     [

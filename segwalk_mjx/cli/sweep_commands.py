@@ -7,6 +7,7 @@ touches JAX before ``--device`` is applied.
 from __future__ import annotations
 
 import argparse
+import sys
 
 from segwalk_mjx.cli.common import (
     Command,
@@ -23,6 +24,16 @@ from segwalk_mjx.cli.common import (
 from segwalk_mjx.errors import UserError
 
 
+def _load_sized(args):
+    """(sweep, overrides, note) of ``validate`` and ``run``: the file with ``--trials`` and
+    ``--chunk-size`` applied, and a chunk size planned when ``--trials`` leaves the file's too big."""
+    from segwalk_mjx.sweep.chunk_plan import sized_for_fewer_trials
+    from segwalk_mjx.sweep.config import load_sweep
+
+    overrides = sweep_overrides(args)
+    return sized_for_fewer_trials(load_sweep(args.sweep, **overrides), overrides)
+
+
 # ---- validate -----------------------------------------------------------------------------------
 def _args_validate(p):
     p.add_argument("sweep", metavar="SWEEP.toml")
@@ -35,11 +46,10 @@ def _args_validate(p):
 
 def cmd_validate(args) -> int:
     from segwalk_mjx.sweep import cost
-    from segwalk_mjx.sweep.config import load_sweep
 
-    sweep = load_sweep(args.sweep, **sweep_overrides(args))
+    sweep, _, note = _load_sized(args)
     lines, warnings = cost.report(sweep, args.device)
-    print("\n".join([sweep.summary(), *lines]))
+    print("\n".join([sweep.summary(), *lines, *([f"  note: {note}"] if note else [])]))
     print_warnings(warnings)
     return 0
 
@@ -59,12 +69,12 @@ def cmd_run(args) -> int:
     from pathlib import Path
 
     from segwalk_mjx.sweep import cost
-    from segwalk_mjx.sweep.config import load_sweep
     from segwalk_mjx.sweep.engine import run_sweep
     from segwalk_mjx.sweep.runtime import Runtime
 
-    overrides = sweep_overrides(args)
-    sweep = load_sweep(args.sweep, **overrides)
+    sweep, overrides, note = _load_sized(args)
+    if note:
+        print(f"segwalk: note: {note}", file=sys.stderr)
     print_warnings(cost.report(sweep, args.device)[1])
     res = run_sweep(
         sweep,

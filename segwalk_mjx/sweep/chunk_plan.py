@@ -121,19 +121,44 @@ def plan_chunk_size(sweep, platform: str, free_bytes: float | None = None, measu
 
     platform = "cpu" if platform == "cpu" else "gpu"
     need = 0.0
-    largest = 0
     for n, duration in sweep.group_keys():
         samples = sweep.sim_config(n, duration).n_samples
         device, host = bytes_per_trial(n, samples)
         need = max(need, device + host if platform == "cpu" else CHUNKS_ON_DEVICE * device)
-        largest = max(largest, sum(c.trials for c in sweep.cases if c.n_segments == n and c.duration_s == duration))
-    bounds = {"max_chunk": MAX_CHUNK[platform], "trials": max(1, largest)}
+    bounds = {"max_chunk": MAX_CHUNK[platform], "trials": largest_group_trials(sweep)}
     if free_bytes is not None:
         bounds["memory"] = max(1, int(MEMORY_FRACTION * free_bytes // need))
     limited_by = min(bounds, key=lambda k: (bounds[k], k != "memory"))
     top = bounds[limited_by]
     size, padding = least_padding_chunk_size(sweep, top, top // 4)
     return ChunkPlan(size, platform, free_bytes, measured, need, limited_by, top, padding)
+
+
+def largest_group_trials(sweep) -> int:
+    """Trials of the largest (segments, trial length) group: a chunk larger than this is padding."""
+    sizes = [
+        sum(c.trials for c in sweep.cases if c.n_segments == n and c.duration_s == duration)
+        for n, duration in sweep.group_keys()
+    ]
+    return max([1, *sizes])
+
+
+def sized_for_fewer_trials(sweep: Sweep, overrides: dict) -> tuple[Sweep, dict, str | None]:
+    """``--trials`` without ``--chunk-size``, below the file's ``chunk_size``: the size is planned
+    as ``auto`` plans it (the file's size was chosen for its own trial count and would be mostly
+    padding). Returns (sweep, overrides, a note for the user or None when nothing changed)."""
+    if "trials" not in overrides or "chunk_size" in overrides or sweep.chunk_size_auto:
+        return sweep, overrides, None
+    largest = largest_group_trials(sweep)
+    if sweep.chunk_size <= largest:
+        return sweep, overrides, None
+    auto = with_chunk_size_spec(sweep, "auto")
+    note = (
+        f"--trials {overrides['trials']}: the file's chunk_size {sweep.chunk_size} is larger than the "
+        f"{largest} trials of its largest group, so the chunk size is planned as 'auto' "
+        "(--chunk-size N fixes it)"
+    )
+    return auto, {**overrides, "chunk_size": "auto"}, note
 
 
 def nominal_plan(sweep) -> ChunkPlan:
@@ -161,9 +186,14 @@ def plan_auto_chunks(sweep: Sweep, info: dict, overrides: dict | None, log) -> t
 
 
 def with_chunk_size(sweep: Sweep, chunk_size: int) -> Sweep:
+    return with_chunk_size_spec(sweep, int(chunk_size))
+
+
+def with_chunk_size_spec(sweep: Sweep, chunk_size: int | str) -> Sweep:
+    """``sweep`` with ``sweep.chunk_size`` set to ``chunk_size`` (an integer or "auto")."""
     from segwalk_mjx.sweep.config import sweep_from_dict
 
-    return sweep_from_dict(sweep.resolved, chunk_size=int(chunk_size), source=f"sweep {sweep.name!r}")
+    return sweep_from_dict(sweep.resolved, chunk_size=chunk_size, source=f"sweep {sweep.name!r}")
 
 
 def with_stored_chunk_size(sweep: Sweep, manifest: dict) -> Sweep:
