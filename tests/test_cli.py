@@ -280,6 +280,28 @@ def test_status_names_a_damaged_chunk(capsys, tmp_path, good):
     assert "damaged: sweep.toml: truncated" in out, out
 
 
+def test_a_closed_pipe_ends_quietly_with_141(good):
+    """`segwalk validate ... | head`: the reader is gone before the first write (its end of the
+    pipe closed before the process starts), so the write fails for certain."""
+    import os
+    import subprocess
+    import sys
+
+    read_end, write_end = os.pipe()
+    os.close(read_end)
+    try:
+        res = subprocess.run(
+            [sys.executable, "-m", "segwalk_mjx.cli", "validate", str(good)],
+            stdout=write_end,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+    finally:
+        os.close(write_end)
+    assert res.returncode == 141, res.stderr
+    assert res.stderr == "", res.stderr  # no "internal error", no "Exception ignored" at exit
+
+
 def test_stdout_holds_only_results(tmp_path, good):
     """In a fresh process (MJX not imported yet): no "Failed to import warp" anywhere, and
     stdout of status --json is JSON alone."""

@@ -76,6 +76,18 @@ def _guess_context(argv: list[str]) -> dict:
     return ctx
 
 
+EXIT_BROKEN_PIPE = 141  # 128 + SIGPIPE, what a shell reports for a tool the pipe ended
+
+
+def _drop_stdout():
+    """Point stdout at /dev/null so the interpreter's final flush does not raise again."""
+    import os
+
+    with contextlib.suppress(OSError, ValueError):
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+
+
 def _run_command(argv: list[str], ctx: dict) -> int:
     parser = build_parser()
     try:
@@ -114,6 +126,9 @@ def _run_command(argv: list[str], ctx: dict) -> int:
         return 1
     except KeyboardInterrupt:
         raise
+    except BrokenPipeError:  # the reader went away (`segwalk validate ... | head`): stop quietly
+        _drop_stdout()
+        return EXIT_BROKEN_PIPE
     except Exception as exc:
         if signals.pending() is not None:  # e.g. an import the signal broke: report the signal
             raise signals.Interrupted(signals.pending()) from None
