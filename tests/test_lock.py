@@ -147,3 +147,24 @@ def test_a_settling_posture_is_not_read_as_a_phase_error(trials, phaser, seed):
     plain = Phaser.fit([seg for s, _ in trials.values() for seg in s], detrend=False)
     leaked = plain.phase_batch(signals, backend="numpy")
     assert _ripple(leaked, 2) > 0.2 and lock(leaked) > 1.0
+
+
+def test_the_worst_pair_sees_a_tail_out_of_step_that_the_even_odd_sums_hide():
+    """8 segments in anti-phase except the last two, which lag together by d(t) = 1.5 e^(-t/2 s):
+    each class's phasor sum then stays exactly in anti-phase (the two offsets cancel in the
+    difference), so the paper's even/odd error is 0 and locks at once, while the pair (5, 6) is
+    d(t) off and locks when d(t) falls below the threshold, at 2 ln(1.5 / 0.3) = 3.22 s."""
+    from segwalk_mjx.metrics import worst_pair_error
+
+    lag = 1.5 * np.exp(-TIME / 2.0)
+    omega = 2 * np.pi / PERIOD_S
+    phases = np.array([omega * TIME + np.pi * k + (lag if k >= 6 else 0.0) for k in range(8)])
+    even_odd = phase_error(even_odd_phase_difference(phases))
+    pair = worst_pair_error(phases)
+    np.testing.assert_allclose(even_odd, 0.0, atol=1e-9)
+    np.testing.assert_allclose(pair, lag, atol=1e-9)
+    start_lock = lock_time_periods(even_odd, TIME, PERIOD_S, THRESHOLD)
+    pair_lock = lock_time_periods(pair, TIME, PERIOD_S, THRESHOLD)
+    assert start_lock == 0.0
+    expected = 2.0 * np.log(1.5 / THRESHOLD) / PERIOD_S
+    assert abs(pair_lock - expected) <= 1.0 / (RATE_HZ * PERIOD_S)  # within one sample

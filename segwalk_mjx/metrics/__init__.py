@@ -21,6 +21,7 @@ from segwalk_mjx.metrics.gait import (
     steady_state_error,
     summarize_batch,
     summarize_trial,
+    worst_pair_error,
 )
 from segwalk_mjx.metrics.phaser import DEFAULT_ORDER, Phaser
 
@@ -46,6 +47,7 @@ __all__ = [
     "posture",
     "segment_signals",
     "steady_state_error",
+    "worst_pair_error",
     "summarize_batch",
     "summarize_trial",
 ]

@@ -59,6 +59,7 @@ from segwalk_mjx.metrics.locking import (
     phase_error,
     segment_signals,
     steady_state_error,
+    worst_pair_error,
 )
 from segwalk_mjx.metrics.locomotion import diverged, fell, foot_slip, forward_speed, heading_drift
 from segwalk_mjx.metrics.summary import SUMMARY_KEYS, fit_phaser_from_obs, summarize_batch, summarize_trial
@@ -93,6 +94,7 @@ __all__ = [
     "phase_error",
     "segment_signals",
     "steady_state_error",
+    "worst_pair_error",
     "summarize_batch",
     "summarize_trial",
 ]

@@ -143,6 +143,24 @@ def phase_error(diff: np.ndarray) -> np.ndarray:
     return np.abs(_wrap(np.asarray(diff, dtype=np.float64) - np.pi))
 
 
+def worst_pair_error(phases: np.ndarray) -> np.ndarray:
+    """Error of the least synchronised neighbour pair from anti-phase, sample by sample.
+
+    The even/odd difference sums each class's phasors first, so on a long robot a few segments
+    out of step barely move it (8 segments on CPU: locked by it within a period while tail pairs
+    were 0.2-0.7 rad off for 3-5 periods more). This is the strict reading: every neighbour pair
+    must be in anti-phase.
+
+    Args:
+        phases: (..., N, T) segment phases (rad), N >= 2.
+
+    Returns:
+        (..., T) ``max_k |wrap(phi_k - phi_{k+1} - pi)|`` (rad) in [0, pi].
+    """
+    phases = np.asarray(phases, dtype=np.float64)
+    return phase_error(phases[..., :-1, :] - phases[..., 1:, :]).max(axis=-2)
+
+
 def hilbert_yaw_phases(yaw: np.ndarray) -> np.ndarray:
     """A crude, fit-free phase of each segment: the Hilbert phase of its yaw angle alone.
 

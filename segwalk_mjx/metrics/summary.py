@@ -34,6 +34,7 @@ from segwalk_mjx.metrics.locking import (
     phase_error,
     segment_signals,
     steady_state_error,
+    worst_pair_error,
 )
 from segwalk_mjx.metrics.locomotion import diverged, fell, foot_slip, forward_speed, heading_drift
 from segwalk_mjx.metrics.phaser import DEFAULT_ORDER, Phaser
@@ -44,7 +45,9 @@ SUMMARY_KEYS = (
     "heading_drift_rad",
     "period_s",
     "lock_time_periods",
+    "pair_lock_time_periods",
     "steady_error_mean_rad",
+    "steady_pair_error_mean_rad",
     "steady_error_std_rad",
     "steady_error_hilbert_rad",
     "steady_phase_difference_rad",
@@ -131,7 +134,9 @@ def summarize_batch(
     Returns:
         dict of (B,) arrays keyed by :data:`SUMMARY_KEYS`: ``speed_mps``,
         ``speed_body_lengths_per_period``, ``heading_drift_rad``, ``period_s``,
-        ``lock_time_periods``, ``steady_error_mean_rad``, ``steady_error_std_rad``,
+        ``lock_time_periods``, ``pair_lock_time_periods`` and ``steady_pair_error_mean_rad``
+        (the same lock rule and steady mean on :func:`worst_pair_error`: every neighbour pair
+        in anti-phase, not only the even/odd sums), ``steady_error_mean_rad``, ``steady_error_std_rad``,
         ``steady_error_hilbert_rad`` (the steady error of :func:`hilbert_yaw_phases`, the
         estimator cross-check),
         ``steady_phase_difference_rad`` (circular mean of the even/odd difference over the
@@ -221,6 +226,9 @@ def _summarize_chunk(
     period = np.median(gait_period(phases[..., steady], time[steady]), axis=-1)
     lock = lock_time_periods(error, time, period, lock_threshold_rad, hold_periods, start_time)
     steady_mean, steady_std = steady_state_error(error, time, period, steady_periods)
+    pair_error = worst_pair_error(phases)
+    pair_lock = lock_time_periods(pair_error, time, period, lock_threshold_rad, hold_periods, start_time)
+    steady_pair_mean, _ = steady_state_error(pair_error, time, period, steady_periods)
     hilbert_error = phase_error(even_odd_phase_difference(hilbert_yaw_phases(obs["yaw"])))
     steady_hilbert, _ = steady_state_error(hilbert_error, time, period, steady_periods)
     in_window = _window_mask(time, period, steady_periods)
@@ -241,7 +249,9 @@ def _summarize_chunk(
         "heading_drift_rad": heading_drift(pose["heading"][:, steady], time[steady]),
         "period_s": period,
         "lock_time_periods": lock,
+        "pair_lock_time_periods": pair_lock,
         "steady_error_mean_rad": steady_mean,
+        "steady_pair_error_mean_rad": steady_pair_mean,
         "steady_error_std_rad": steady_std,
         "steady_error_hilbert_rad": steady_hilbert,
         "steady_phase_difference_rad": _wrap(steady_difference),

@@ -309,6 +309,7 @@ def _distribution_section(results: Results, figdir: Path) -> str:
         total = int(((df["terrain"] == terrain) & (df["n_segments"] == n)).sum())
         lock = sub["lock_time_periods"].to_numpy(np.float64)
         err = sub["steady_error_mean_rad"].to_numpy(np.float64)
+        pair = sub["pair_lock_time_periods"].to_numpy(np.float64) if "pair_lock_time_periods" in sub else lock * np.nan
         rows.append(
             [
                 terrain,
@@ -319,6 +320,7 @@ def _distribution_section(results: Results, figdir: Path) -> str:
                 _fmt(np.nanquantile(lock, 0.9)) if np.isfinite(lock).any() else "-",
                 _quantile_text(err),
                 _fmt(np.nanquantile(err, 0.9)) if np.isfinite(err).any() else "-",
+                f"{int(np.isfinite(pair).sum())}: {_quantile_text(pair)}",
                 _quantile_text(sub["speed_mps"]),
             ]
         )
@@ -326,7 +328,8 @@ def _distribution_section(results: Results, figdir: Path) -> str:
         f"Fig. 3a. Distributions over all {len(df)} trials (diverged ones left out) of the lock time (gait periods; "
         f"locked trials only, counts under each box) and of the mean steady-state phase error (rad, last "
         f"{results.metrics['steady_periods']} periods), per terrain and robot length; boxes: quartiles, "
-        "whiskers 1.5 IQR."
+        "whiskers 1.5 IQR. The paper's lock reads the even/odd sums of phasors; the stricter column holds every "
+        "neighbour pair to the same rule (`pair_lock_time_periods`), which a long robot's tail reaches later."
     )
     table = _md_table(
         [
@@ -338,6 +341,7 @@ def _distribution_section(results: Results, figdir: Path) -> str:
             "lock time p90",
             "steady error median [IQR] (rad)",
             "steady error p90",
+            "every neighbour pair locked: n, median [IQR]",
             "speed median [IQR] (m/s)",
         ],
         rows,
