@@ -328,8 +328,8 @@ def _distribution_section(results: Results, figdir: Path) -> str:
         f"Fig. 3a. Distributions over all {len(df)} trials (diverged ones left out) of the lock time (gait periods; "
         f"locked trials only, counts under each box) and of the mean steady-state phase error (rad, last "
         f"{results.metrics['steady_periods']} periods), per terrain and robot length; boxes: quartiles, "
-        "whiskers 1.5 IQR. The paper's lock reads the even/odd sums of phasors; the stricter column holds every "
-        "neighbour pair to the same rule (`pair_lock_time_periods`), which a long robot's tail reaches later."
+        "whiskers 1.5 IQR. The paper's lock reads the sums of the even and of the odd segments' phasors; the "
+        "stricter column holds every neighbour pair to the same rule (`pair_lock_time_periods`)."
     )
     table = _md_table(
         [
