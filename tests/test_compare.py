@@ -36,7 +36,7 @@ def test_median_difference_is_centred_and_covers_a_known_shift():
 
 
 def test_two_hosts_of_identical_code_agree_and_a_changed_gait_does_not():
-    a, b = _quick("quick_cpu_table.csv"), _quick("quick_cpu_table.other_host.csv")
+    a, b = _quick("compare_host_a.csv"), _quick("compare_host_b.csv")
     rows, notes = compare_tables(a, b)
     assert notes == [] and len(rows) == 2 * 4  # two cases (flat, rough) x four statistics
     assert rows["agree"].all(), rows
@@ -50,7 +50,7 @@ def test_two_hosts_of_identical_code_agree_and_a_changed_gait_does_not():
 
 
 def test_cases_are_matched_by_varied_parameters_and_unmatched_ones_named():
-    a = _quick("quick_cpu_table.csv").assign(t_rise=0.1)
+    a = _quick("compare_host_a.csv").assign(t_rise=0.1)
     b = pd.concat([a.assign(t_rise=0.1), a.assign(t_rise=0.3)], ignore_index=True)
     rows, notes = compare_tables(a, b)
     assert set(rows["t_rise"]) == {0.1} and rows["agree"].all()
@@ -66,12 +66,12 @@ def _results_dir(path: Path, table: pd.DataFrame, status="complete") -> Path:
 
 
 def test_cli_prints_and_writes_the_comparison(tmp_path, capsys):
-    a = _results_dir(tmp_path / "a", _quick("quick_cpu_table.csv"))
-    b = _results_dir(tmp_path / "b", _quick("quick_cpu_table.other_host.csv"))
+    a = _results_dir(tmp_path / "a", _quick("compare_host_a.csv"))
+    b = _results_dir(tmp_path / "b", _quick("compare_host_b.csv"))
     assert cli.main(["compare", str(a), str(b), "--out", str(tmp_path / "cmp.md")]) == 0
     out = capsys.readouterr().out
     assert "0 of 8 comparisons disagree" in out and (tmp_path / "cmp.md").read_text() == out
-    unfinished = _results_dir(tmp_path / "c", _quick("quick_cpu_table.csv"), status="running")
+    unfinished = _results_dir(tmp_path / "c", _quick("compare_host_a.csv"), status="running")
     assert cli.main(["compare", str(a), str(unfinished)]) == 2
     assert f"compare: the sweep in {unfinished} is not finished" in capsys.readouterr().err
     assert cli.main(["compare", str(a), str(tmp_path / "nothing")]) == 2

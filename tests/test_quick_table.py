@@ -112,9 +112,11 @@ def test_quick_sweep_table_is_unchanged(tmp_path):
 
 def test_cross_machine_check_accepts_another_hosts_table_and_rejects_a_changed_gait():
     """The check used off the recording machine, on two real tables of identical code from two
-    hosts (the golden and ``quick_cpu_table.other_host.csv``), and on a table whose gait changed."""
-    golden = pd.read_csv(GOLDEN)
-    other_host = pd.read_csv(GOLDEN.with_name("quick_cpu_table.other_host.csv"))
+    hosts (``compare_host_a.csv``, ``compare_host_b.csv``: the quick job's table as the golden
+    held it before head_sync_delay became 0.3 s, and another host's), and on a table whose gait
+    changed."""
+    golden = pd.read_csv(GOLDEN.with_name("compare_host_a.csv"))
+    other_host = pd.read_csv(GOLDEN.with_name("compare_host_b.csv"))
     with pytest.raises(AssertionError):
         assert_bit_identical(other_host, golden)
     assert_same_statistics(other_host, golden)

@@ -33,7 +33,10 @@ class ControllerParams(NamedTuple):
     motor_max_accel: object = 60.0  # rad/s^2, profile acceleration (reconstruction)
     contact_threshold: object = 0.5  # N, foot touch force that counts as contact (reconstruction)
     fall_reach_tol: object = 0.05  # rad, FALL also ends when roll <= phi_down + this (reconstruction)
-    head_sync_delay: object = 0.2  # s, the head (no one in front) leaves SYNC after this (reconstruction)
+    # s, the head (no one in front) leaves SYNC after this (reconstruction): it must make the head
+    # the slowest oscillator, delay > slowest follower's stroke - head's stroke = 0.87 - 0.66 s on
+    # flat ground (docs/CONTROLLER.md); 0.3 s leaves every follower 0.1 s of SYNC wait.
+    head_sync_delay: object = 0.3
     # Per-trial terrain knobs carried here so that sweeps treat them like any parameter.
     rough_z_scale: object = ROUGH_Z_SCALE  # m, peak-to-peak height of rough terrain (terrain.generators docstring)
     rough_corr_length: object = (
