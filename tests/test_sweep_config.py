@@ -42,7 +42,7 @@ def test_shipped_sweeps_validate(path):
             "floating": 20.0,
             "flat": 20.0,
             "rough": 20.0,
-            "hill": 45.0,
+            "hill": 55.0,
             "stairs": 70.0,
         }
         assert all(len(c.trial_ids) == sweep.chunk_size for c in sweep.chunks())
