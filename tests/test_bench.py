@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 
 from segwalk_mjx.bench.__main__ import main
+from segwalk_mjx.bench.bench import BenchSettings, run_bench
 
 pytestmark = pytest.mark.slow
 ROWS = {"a_engine", "a_engine_feet_only", "b_bare_mjx_step", "c_cpu_mujoco_rollout", "d_cpu_reference_fsm"}
@@ -19,6 +20,17 @@ def test_bench_record_is_complete_and_consistent(tmp_path, capsys):
     import jax
 
     out = tmp_path / "bench.json"
+    partial_saves = []
+
+    def log(_line):  # called after each row, once the record before it is on disk
+        if out.exists():
+            partial_saves.append(json.loads(out.read_text()))
+
+    settings = BenchSettings(segments=(2,), terrains=("flat",), batches=(4,), seconds=0.12, repeats=1, skip_cpu=True)
+    run_bench(settings, str(out), log=log)
+    # A run cut off part way (a device's time limit) still names the card and the commit.
+    assert partial_saves and all(p["partial"] and p["device"] and p["git_commit"] for p in partial_saves)
+    assert all("env_steps_per_s" in r for p in partial_saves for r in p["rows"])
     # 2 segments and 0.12 s (3 samples of 20 steps): the smallest compile; one CPU reference trial per core.
     assert main(["--quick", "--segments", "2", "--seconds", "0.12", "--cpu-seconds", "0.12", "--out", str(out)]) == 0
     record = json.loads(out.read_text())

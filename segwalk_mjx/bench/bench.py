@@ -336,11 +336,27 @@ def run_bench(s: BenchSettings, out_path: str | None = None, log=print) -> dict:
     from segwalk_mjx.sweep.runtime import git_info
 
     rows = []
+    dev = jax.devices()[0]
+    git = git_info()
+    # What the numbers belong to, in every save: a run cut off by a time limit still names them.
+    identity = dict(
+        date=time.strftime("%Y-%m-%d %H:%M:%S"),
+        device=getattr(dev, "device_kind", str(dev)),
+        platform=dev.platform,
+        host_cpus=os.cpu_count(),
+        host=platform.node(),
+        versions=dict(jax=jax.__version__, mujoco=mujoco.__version__),
+        git=git,  # commit (and whether the tree was dirty) the numbers belong to
+        git_commit=git["commit"],
+    )
 
     def save(partial=True):
+        for r in rows:
+            r["env_steps_per_s"] = r["steps_per_s"]  # the field name of the record format (issue 12)
         if out_path:
             with open(out_path, "w") as f:
-                json.dump(dict(partial=partial, rows=rows, settings=dataclasses.asdict(s)), f, indent=1, default=float)
+                record = dict(partial=partial, **identity, settings=dataclasses.asdict(s), rows=rows)
+                json.dump(record, f, indent=1, default=float)
 
     for n in s.segments:
         robot = robot_config(s, n)
@@ -381,20 +397,7 @@ def run_bench(s: BenchSettings, out_path: str | None = None, log=print) -> dict:
         save()
     for r in rows:
         r["env_steps_per_s"] = r["steps_per_s"]  # the field name of the record format (issue 12)
-    dev = jax.devices()[0]
-    git = git_info()
-    record = dict(
-        date=time.strftime("%Y-%m-%d %H:%M:%S"),
-        device=getattr(dev, "device_kind", str(dev)),
-        platform=dev.platform,
-        host_cpus=os.cpu_count(),
-        host=platform.node(),
-        versions=dict(jax=jax.__version__, mujoco=mujoco.__version__),
-        git=git,  # commit (and whether the tree was dirty) the numbers belong to
-        git_commit=git["commit"],
-        settings=dataclasses.asdict(s),
-        rows=rows,
-    )
+    record = dict(**identity, settings=dataclasses.asdict(s), rows=rows)
     if s.compile_cache:
         record["compile_cache"] = [bench_compile_cache(n) for n in s.segments]
         for c in record["compile_cache"]:
