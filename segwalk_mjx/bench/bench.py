@@ -395,8 +395,6 @@ def run_bench(s: BenchSettings, out_path: str | None = None, log=print) -> dict:
             + (f" kernel share {r['kernel_share']:.2f}" if r["kernel_share"] else "")
         )
         save()
-    for r in rows:
-        r["env_steps_per_s"] = r["steps_per_s"]  # the field name of the record format (issue 12)
     record = dict(**identity, settings=dataclasses.asdict(s), rows=rows)
     if s.compile_cache:
         record["compile_cache"] = [bench_compile_cache(n) for n in s.segments]

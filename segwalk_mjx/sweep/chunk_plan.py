@@ -152,7 +152,7 @@ def sized_for_fewer_trials(sweep: Sweep, overrides: dict) -> tuple[Sweep, dict, 
     largest = largest_group_trials(sweep)
     if sweep.chunk_size <= largest:
         return sweep, overrides, None
-    auto = with_chunk_size_spec(sweep, "auto")
+    auto = with_chunk_size(sweep, "auto")
     note = (
         f"--trials {overrides['trials']}: the file's chunk_size {sweep.chunk_size} is larger than the "
         f"{largest} trials of its largest group, so the chunk size is planned as 'auto' "
@@ -185,15 +185,12 @@ def plan_auto_chunks(sweep: Sweep, info: dict, overrides: dict | None, log) -> t
     return planned, {**overrides, "chunk_size": plan.chunk_size}
 
 
-def with_chunk_size(sweep: Sweep, chunk_size: int) -> Sweep:
-    return with_chunk_size_spec(sweep, int(chunk_size))
-
-
-def with_chunk_size_spec(sweep: Sweep, chunk_size: int | str) -> Sweep:
+def with_chunk_size(sweep: Sweep, chunk_size: int | str) -> Sweep:
     """``sweep`` with ``sweep.chunk_size`` set to ``chunk_size`` (an integer or "auto")."""
     from segwalk_mjx.sweep.config import sweep_from_dict
 
-    return sweep_from_dict(sweep.resolved, chunk_size=chunk_size, source=f"sweep {sweep.name!r}")
+    size = chunk_size if chunk_size == "auto" else int(chunk_size)
+    return sweep_from_dict(sweep.resolved, chunk_size=size, source=f"sweep {sweep.name!r}")
 
 
 def with_stored_chunk_size(sweep: Sweep, manifest: dict) -> Sweep:
