@@ -492,10 +492,14 @@ def test_resume_keeps_the_recorded_sub_batch_size(env, workdir, big_runs):
     manifest = json.loads((out / "manifest.json").read_text())
     manifest["status"] = "running"
     manifest["runtime"]["batch_block"] = {"3": 4}
+    started_at = manifest["git"]
+    manifest["git"] = {"commit": "0" * 40, "dirty": False}  # as if the run had started at other code
     (out / "manifest.json").write_text(json.dumps(manifest))
     res = segwalk(env, "resume", out, "--no-progress")
     assert res.returncode == 0, res.stderr
     manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["sessions"][-1]["git"] == started_at
+    assert f"the run started at {'0' * 12}; chunks simulated now come from that code" in res.stderr
     assert manifest["sessions"][-1]["batch_block"] == {"3": 4}
     assert manifest["sessions"][-1]["results_depend_on"]["batch_block"] == {"3": 4}
     assert "differs from the run's first in batch_block" in res.stderr

@@ -49,6 +49,7 @@ from segwalk_mjx.report.cases import (  # noqa: F401  (re-exported: their old ho
 )
 from segwalk_mjx.report.results import Results, load_results  # noqa: F401
 from segwalk_mjx.report.tables import _figure_md, _fmt, _md_table, _median, _quantile_text, outcome_table
+from segwalk_mjx.sweep.runtime import commits_text
 from segwalk_mjx.sweep.store import FIGURES, REPORT
 
 FIGURES_DIR = FIGURES
@@ -67,7 +68,6 @@ def _header(results: Results) -> str:
     device = m.get("device") or {}
     counts = m.get("counts") or {}
     versions = m.get("versions") or {}
-    git = m.get("git") or {}
     res = m.get("results") or {}
     df = results.trials
     metrics = results.metrics
@@ -94,10 +94,7 @@ def _header(results: Results) -> str:
             ("locked", int(np.isfinite(df["lock_time_periods"]).sum())),
         )
     )
-    code = (
-        f"git {str(git.get('commit') or '?')[:12]}{' (dirty)' if git.get('dirty') else ''}; "
-        f"jax {versions.get('jax', '?')}, mujoco-mjx {versions.get('mujoco-mjx', '?')}"
-    )
+    code = f"git {commits_text(m)}; jax {versions.get('jax', '?')}, mujoco-mjx {versions.get('mujoco-mjx', '?')}"
     metric_text = (
         f"lock threshold {metrics['lock_threshold_rad']} rad held {metrics['hold_periods']} periods; steady error "
         f"over the last {metrics['steady_periods']} periods; transient {metrics['transient_s']} s"

@@ -72,6 +72,7 @@ from segwalk_mjx.sweep.runtime import (
     _configure_session,
     _stderr,
     batch_blocks,
+    code_change_warning,
     git_info,
     package_versions,
     recorded_runtime,
@@ -430,7 +431,9 @@ def resume_sweep(
                 raise ValueError(f"runtime_overrides: unknown Runtime fields {unknown}")
             runtime = dataclasses.replace(recorded_runtime(manifest), **(runtime_overrides or {}))
         # The session is on record before JAX starts, so a stop at any moment is recorded.
-        session = _new_session(argv, {})
+        session = _new_session(argv, {"git": git_info()})
+        if warning := code_change_warning(manifest.get("git"), session["git"]):
+            log(warning)
         manifest["status"] = "running"
         manifest.setdefault("sessions", []).append(session)
         if damaged:

@@ -286,3 +286,29 @@ def _stderr(msg: str):
         tqdm.write(msg, file=sys.stderr)
     except ImportError:  # pragma: no cover
         print(msg, file=sys.stderr)
+
+
+def commits_text(manifest: dict) -> str:
+    """The code a run's chunks came from: 'abc123def456', 'abc123def456 (dirty)', or, for a
+    run resumed at other code, every distinct commit in session order ('a, then b')."""
+    seen = []
+    for git in [manifest.get("git") or {}] + [s.get("git") or {} for s in manifest.get("sessions") or [] if "git" in s]:
+        text = f"{str(git.get('commit') or '?')[:12]}{' (dirty)' if git.get('dirty') else ''}"
+        if text not in seen:
+            seen.append(text)
+    return ", then ".join(seen)
+
+
+def code_change_warning(first: dict | None, now: dict) -> str | None:
+    """A resume's warning when its code is not the code the run started with (None if it is)."""
+    first = first or {}
+    if first.get("commit") == now.get("commit") and not (first.get("dirty") or now.get("dirty")):
+        return None
+
+    def name(git):
+        return f"{str(git.get('commit') or 'unknown')[:12]}{' with uncommitted changes' if git.get('dirty') else ''}"
+
+    return (
+        f"warning: this session runs code at {name(now)}, the run started at {name(first)}; chunks simulated now "
+        "come from that code (each session's commit is in the manifest's sessions and the report)"
+    )
