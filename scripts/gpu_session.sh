@@ -2,7 +2,8 @@
 # One GPU call's worth of the open GPU work, in order, within $1 seconds: run or resume
 # sweeps/paper.toml (results packed into $OUT as scripts/gpu_sweeps.sh does), then, with the
 # time left, the benchmarks of scripts/gpu_bench.sh (records in $OUT).
-# Usage on the device: scripts/gpu_session.sh SECONDS   (carry runs/paper_gpu to resume it)
+# Usage on the device: scripts/gpu_session.sh SECONDS   (carry runs/paper_gpu to resume it, and
+# runs/jax_cache, the compilation cache scripts/gpu_sweeps.sh packs with it, to skip compiles)
 set -uo pipefail
 limit=${1:?seconds}
 end=$((SECONDS + limit))

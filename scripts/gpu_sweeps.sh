@@ -6,12 +6,17 @@
 set -uo pipefail
 limit=${1:?seconds}; shift
 export XLA_FLAGS=--xla_gpu_triton_gemm_any=true
+# The compilation cache travels with the results (compiles took 1-3 minutes a call): a next call
+# that carries runs/jax_cache and lands on the same card kind skips them (another kind misses).
+export SEGWALK_CACHE_DIR=$PWD/runs/jax_cache
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
 end=$((SECONDS + limit))
 dirs=()
 # Pack every results directory into $OUT (pieces under 15 MB), replacing the last pack whole.
 pack() {
   local have=(); for d in "${dirs[@]}"; do [ -d "$d" ] && have+=("$d"); done
+  # The cache only while it is small: it must fit the next call's carry beside the wheels.
+  [ -d runs/jax_cache ] && [ "$(du -sm runs/jax_cache | cut -f1)" -le 20 ] && have+=(runs/jax_cache)
   [ "${#have[@]}" -gt 0 ] || return 0
   mkdir -p "$OUT/.next" && rm -f "$OUT"/.next/*
   tar cf - "${have[@]}" 2>/dev/null | gzip -1 | split -b 15m - "$OUT/.next/sweeps_gpu.tgz."
