@@ -246,6 +246,13 @@ def test_kill_and_resume(env, workdir, run4):
     assert st.returncode == 0 and "interrupted" in st.stdout and "segwalk resume" in st.stdout
     again = segwalk(env, *run_cmd(workdir, out, 4, sweep_file))
     assert again.returncode == 2 and "segwalk resume" in again.stderr
+    # A look at the chunks done so far: refused without --partial, labelled partial with it; the
+    # resume below then finishes the directory as if no report had been written.
+    early = segwalk(env, "report", out)
+    assert early.returncode == 2 and "--partial" in early.stderr
+    early = segwalk(env, "report", "--partial", out)
+    assert early.returncode == 0, early.stderr
+    assert "running (partial: rows from chunk tables)" in (out / "report.md").read_text()
 
     # A chunk table cut short after the kill (the repro): named, re-run, no dead end.
     damage(out / "chunks" / "chunk_00000.parquet", 13317)

@@ -133,6 +133,11 @@ def cmd_render(args) -> int:
 # ---- report -------------------------------------------------------------------------------------
 def _args_report(p: argparse.ArgumentParser):
     p.add_argument("results_dir", help="a finished sweep results directory")
+    p.add_argument(
+        "--partial",
+        action="store_true",
+        help="report an unfinished sweep from the chunks done so far (the report says it is partial)",
+    )
 
 
 def cmd_report(args) -> int:
@@ -154,9 +159,13 @@ def cmd_report(args) -> int:
             raise UserError(f"report: {store.trials_path}: {why}")
     else:
         manifest = store.read_manifest()
-        if manifest.get("status") != "complete":
-            raise UserError(f"report: the sweep in {root} is not finished; continue it with `segwalk resume {root}`")
-        damaged = _damaged_for_report(store, manifest)
+        partial = manifest.get("status") != "complete"
+        if partial and not args.partial:
+            raise UserError(
+                f"report: the sweep in {root} is not finished; continue it with `segwalk resume {root}`, "
+                "or report the chunks done so far with `segwalk report --partial`"
+            )
+        damaged = _damaged_for_report(store, manifest, partial)
     if damaged:
         raise UserError(
             [f"report: {store.path / rel}: {why}" for rel, why in damaged.items()]
@@ -170,11 +179,12 @@ def cmd_report(args) -> int:
     return 0
 
 
-def _damaged_for_report(store, manifest: dict) -> dict[str, str]:
-    """Damaged files among those the report reads: the table, the Phasers, the time series."""
+def _damaged_for_report(store, manifest: dict, partial: bool = False) -> dict[str, str]:
+    """Damaged files among those the report reads: the table (of an unfinished sweep, the chunk
+    tables it is read from), the Phasers, the time series."""
     check = store.check_done(deep=True)
-    damaged = {rel: why for rel, why in check.damaged.items() if not rel.startswith("chunks/")}
-    why = store.check_table(manifest, deep=True)
+    damaged = {rel: why for rel, why in check.damaged.items() if partial or not rel.startswith("chunks/")}
+    why = None if partial else store.check_table(manifest, deep=True)
     if why is not None:
         damaged[store.relative(store.trials_path)] = why
     for case_id in store.phaser_case_ids():
