@@ -374,6 +374,7 @@ def _success_section(results: Results, figdir: Path) -> str:
             _fmt(r.period_median),
             r.fell,
             r.diverged,
+            r.left_terrain,
         ]
         for r in table.itertuples()
     ]
@@ -397,6 +398,7 @@ def _success_section(results: Results, figdir: Path) -> str:
             "median period (s)",
             "fell",
             "diverged",
+            "walked off the terrain",
         ],
         rows,
     )
@@ -482,7 +484,8 @@ def write_report(results_dir: str | Path) -> Path:
         "Methods: phases from the case's Phaser on the paper's 7-D per-segment signal; Figs. 1-2 use per (robot "
         "length, terrain) the case closest to the Table I defaults; diverged trials are left out of traces and "
         "distributions but counted in every table; success = locked and not fell and not diverged and traversed "
-        "(the body ended past the hill or the stairs), with 95% Wilson intervals."
+        "(the body ended past the hill or the stairs), with 95% Wilson intervals; a trial that walked off the "
+        "terrain's grid ends, for every statistic, where it left it."
     )
     if varied_parameters(results.trials):
         ref_text = ", ".join(f"{n} seg {t}: case {c}" for (n, t), c in sorted(refs.items()))

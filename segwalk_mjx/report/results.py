@@ -117,6 +117,8 @@ def _normalise_trials(df: pd.DataFrame) -> pd.DataFrame:
             df[k] = v
     df["fell"] = df["fell"].fillna(False).astype(bool)
     df["diverged"] = df["diverged"].fillna(False).astype(bool)
+    if "left_terrain" in df:  # absent from rows written before the column existed
+        df["left_terrain"] = df["left_terrain"].astype("boolean").fillna(False).astype(bool)
     df["terrain"] = df["terrain"].astype(str)
     df["n_segments"] = df["n_segments"].astype(np.int64)
     df["case_id"] = df["case_id"].astype(np.int64)

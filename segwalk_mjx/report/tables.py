@@ -78,6 +78,7 @@ def outcome_table(df: pd.DataFrame) -> pd.DataFrame:
                 "period_median": _median(alive["period_s"]),
                 "fell": int(sub["fell"].sum()),
                 "diverged": int(sub["diverged"].sum()),
+                "left_terrain": int(sub["left_terrain"].sum()) if "left_terrain" in sub else 0,
             }
         )
     return pd.DataFrame.from_records(records)

@@ -8,6 +8,7 @@ kept time series of each chunk, and its ledger line. ``ray_backend.RayRun`` subc
 
 from __future__ import annotations
 
+import functools
 import sys
 import time
 import warnings
@@ -21,6 +22,8 @@ from segwalk_mjx.sweep.chunk_plan import CHUNKS_ON_DEVICE
 from segwalk_mjx.sweep.config import Chunk, Sweep
 from segwalk_mjx.sweep.runtime import group_simulator
 from segwalk_mjx.sweep.store import ResultsDir, atomic_write_npz, phaser_arrays_failed, phaser_failure_arrays
+from segwalk_mjx.sweep.terrain_edge import leave_mask, leave_samples, truncate_obs
+from segwalk_mjx.terrain.grid import DEFAULT_GRID
 
 NOMINAL_ROLL = dims.NOMINAL_STANCE_ROLL  # rad, stance roll of the nominal standing height used by the fall test
 
@@ -183,7 +186,8 @@ class _Run:
     def trial_obs(obs: dict, i: int) -> dict:
         one = _slice_obs(obs, i)
         one["diverged_flag"] = one["diverged"]
-        one["diverged"] = one["diverged_series"]  # (T,) as fit_phaser_from_obs documents
+        # (T,) as fit_phaser_from_obs documents; samples off the terrain are left out like diverged ones.
+        one["diverged"] = np.asarray(one["diverged_series"], bool) | leave_mask(one, DEFAULT_GRID)
         return one
 
     # ---- rows ----------------------------------------------------------------------------------
@@ -197,6 +201,12 @@ class _Run:
         sweep = self.sweep
         n = int(obs["seg_pos"].shape[2])
         cases = sweep.case_of(chunk_ids)
+        # A trial that walked off the terrain ends where it left it (terrain_edge); one whose
+        # physics diverged first stays a diverged trial.
+        leave = leave_samples(np.asarray(obs["seg_pos"]), sweep.sim_config(n).robot.grid)
+        series = np.asarray(obs["diverged_series"], bool)
+        leave[[lv >= 0 and bool(series[i, :lv].any()) for i, lv in enumerate(leave)]] = -1
+        left = leave >= 0
         metrics = {k: np.full(len(chunk_ids), np.nan) for k in SUMMARY_KEYS}
         metrics["fell"] = np.zeros(len(chunk_ids), bool)
         metrics["diverged"] = np.zeros(len(chunk_ids), bool)
@@ -206,17 +216,22 @@ class _Run:
             phaser = self.phasers[int(case_id)]
             if phaser is None:
                 phase_ok[idx] = False
-            sub = _slice_obs(obs, idx)
+            stays, parts = idx[~left[idx]], [(i, leave[i]) for i in idx[left[idx]]]
             try:
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore", RuntimeWarning)  # NaN windows of diverged trials
-                    res = summarize_batch(
-                        sub,
-                        phaser if phaser is not None else _NaNPhaser(),
+                    summarize = functools.partial(
+                        summarize_batch,
+                        phaser=phaser if phaser is not None else _NaNPhaser(),
                         nominal_height=self.nominal_height,
                         body_length=n * dims.SEGMENT_SPACING,
                         **self.summary_options,
                     )
+                    results = [(stays, summarize(_slice_obs(obs, stays)))] if len(stays) else []
+                    # Each trial that left the terrain alone, on its samples before it left.
+                    results += [
+                        (np.array([i]), summarize(truncate_obs(_slice_obs(obs, [i]), stop))) for i, stop in parts
+                    ]
             except Exception as exc:
                 first = str(exc).splitlines()[0][:300] if str(exc) else ""
                 ids = chunk_ids[idx]
@@ -225,11 +240,12 @@ class _Run:
                     f"(trials {int(ids.min())}..{int(ids.max())}): {type(exc).__name__}: {first}; the chunk is not "
                     f"saved, and `segwalk resume {self.store.path}` runs it again"
                 ) from exc
-            for k in SUMMARY_KEYS:
-                metrics[k][idx] = res[k]
+            for where, res in results:
+                for k in SUMMARY_KEYS:
+                    metrics[k][where] = res[k]
         table = sweep.trial_table(chunk_ids)
         table.update(sweep.trial_params(chunk_ids))
-        diverged = np.asarray(obs["diverged"], bool) | metrics["diverged"].astype(bool)
+        diverged = (np.asarray(obs["diverged"], bool) & ~left) | metrics["diverged"].astype(bool)
         for k in SUMMARY_KEYS:
             if k not in ("diverged", "fell"):
                 table[k] = metrics[k].astype(np.float64)
@@ -241,11 +257,14 @@ class _Run:
         # Whole traversals: the body centroid ends past the last point the terrain's feature can
         # reach (terrains without a feature count as traversed).
         centroid_x = np.asarray(obs["seg_pos"][:, :, :, 0], np.float64).mean(axis=-1)  # (B, T) m
-        table["progress_m"] = centroid_x[:, -1] - centroid_x[:, 0]
+        last = np.take_along_axis(centroid_x, np.where(left, np.maximum(leave - 1, 0), -1)[:, None], axis=1)[:, 0]
+        table["progress_m"] = last - centroid_x[:, 0]
         from segwalk_mjx.terrain.kinds import feature_end
 
         ends = np.array([feature_end(t) for t in table["terrain"]], np.float64)
-        table["traversed"] = np.where(np.isnan(ends), True, centroid_x[:, -1] > ends) & ~diverged
+        table["traversed"] = np.where(np.isnan(ends), True, last > ends) & ~diverged
+        table["left_terrain"] = left
+        table["left_terrain_s"] = np.where(left, np.asarray(obs["time"], np.float64).reshape(-1)[leave], np.nan)
         table["phase_ok"] = phase_ok & ~diverged
         # True in every row: a failed metric stops the run (ChunkError); kept for the table format.
         table["metrics_ok"] = np.ones(len(chunk_ids), bool)
