@@ -349,3 +349,19 @@ def test_simulator_style_flags(trained_phaser):
     assert gait.diverged(obs).tolist() == [True, False]
     record = summarize_trial(single(obs, 1), trained_phaser, nominal_height=HEIGHT_M, body_length=0.8, transient_s=5.0)
     assert record["diverged"] is False and np.isfinite(record["lock_time_periods"])
+
+
+def test_slopes_of_a_row_do_not_depend_on_the_rows_beside_it():
+    """heading_drift and gait_period: a trial's number is the same, bit for bit, alone and in a
+    batch (a matrix product's BLAS blocking depends on the batch size; walk-off trials are
+    summarised alone, the rest together)."""
+    from segwalk_mjx.metrics.locking import gait_period
+    from segwalk_mjx.metrics.locomotion import heading_drift
+
+    rng = np.random.default_rng(7)
+    time = np.linspace(0.04, 70.0, 1750)
+    values = np.cumsum(rng.normal(0.01, 0.3, size=(37, 1750)), axis=-1)
+    for function in (heading_drift, gait_period):
+        together = function(values, time)
+        alone = np.array([function(values[i : i + 1], time)[0] for i in range(len(values))])
+        np.testing.assert_array_equal(together, alone)

@@ -221,7 +221,10 @@ def gait_period(phase: np.ndarray, time: np.ndarray) -> np.ndarray:
     phase = np.asarray(phase, dtype=np.float64)
     time = np.asarray(time, dtype=np.float64)
     centred_time = time - time.mean()
-    rate = (phase - phase.mean(axis=-1, keepdims=True)) @ centred_time / (centred_time @ centred_time)
+    # Row by row, not a batch-dependent matrix product (locomotion.heading_drift).
+    rate = np.sum((phase - phase.mean(axis=-1, keepdims=True)) * centred_time, axis=-1) / np.sum(
+        centred_time * centred_time
+    )
     with np.errstate(divide="ignore", invalid="ignore"):
         return np.where(rate > 0, 2.0 * np.pi / np.where(rate > 0, rate, 1.0), np.nan)
 

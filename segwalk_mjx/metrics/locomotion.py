@@ -48,7 +48,11 @@ def heading_drift(heading: np.ndarray, time: np.ndarray) -> np.ndarray:
     """
     unwrapped = np.unwrap(np.asarray(heading, dtype=np.float64), axis=-1)
     centred_time = time - time.mean()
-    slope = (unwrapped - unwrapped.mean(axis=-1, keepdims=True)) @ centred_time / (centred_time @ centred_time)
+    # Row by row (not a matrix product, whose BLAS blocking depends on the batch): a trial's
+    # number must not depend on which trials share its batch.
+    slope = np.sum((unwrapped - unwrapped.mean(axis=-1, keepdims=True)) * centred_time, axis=-1) / np.sum(
+        centred_time * centred_time
+    )
     return slope * (time[-1] - time[0])
 
 

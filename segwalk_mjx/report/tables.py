@@ -51,7 +51,8 @@ def _quantile_text(values, digits: int = 3) -> str:
 
 
 def outcome_table(df: pd.DataFrame) -> pd.DataFrame:
-    """One row per (terrain, n_segments): counts, success rate with Wilson CI, medians."""
+    """One row per (terrain, n_segments): counts, success rate with Wilson CI, medians;
+    ``left_terrain`` is "-" for rows written before that column existed (not computed)."""
     records = []
     ok = success_mask(df)
     for terrain, n in _groups(df):
@@ -78,7 +79,7 @@ def outcome_table(df: pd.DataFrame) -> pd.DataFrame:
                 "period_median": _median(alive["period_s"]),
                 "fell": int(sub["fell"].sum()),
                 "diverged": int(sub["diverged"].sum()),
-                "left_terrain": int(sub["left_terrain"].sum()) if "left_terrain" in sub else 0,
+                "left_terrain": int(sub["left_terrain"].sum()) if "left_terrain" in sub else "-",
             }
         )
     return pd.DataFrame.from_records(records)
