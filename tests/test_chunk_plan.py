@@ -123,3 +123,19 @@ def test_run_records_the_planned_size_and_run_resume_validate_agree(tmp_path):
     assert resumed.returncode == 0 and "nothing to resume" in resumed.stderr, resumed.stderr
     shown = segwalk("validate", sweep_file)
     assert shown.returncode == 0 and "chunk_size auto: planned for a 80 GB GPU" in shown.stdout, shown.stdout
+
+
+def test_a_gpu_without_overlap_holds_one_chunk(monkeypatch):
+    """With SEGWALK_OVERLAP=0 the runner keeps one chunk on the GPU, so the memory bound doubles."""
+    big = sweep_from_dict({"sweep": {"trials": 20_000}, "robot": {"segments": 3}})
+    one_chunk = 1_000 * chunk_plan.bytes_per_trial(3, big.sim_config(3).n_samples)[0] / chunk_plan.MEMORY_FRACTION
+    monkeypatch.delenv("SEGWALK_OVERLAP", raising=False)
+    assert chunk_plan.overlap_enabled("gpu") and not chunk_plan.overlap_enabled("cpu")
+    overlapped = chunk_plan.plan_chunk_size(big, "gpu", one_chunk)
+    assert overlapped.limited_by == "memory" and overlapped.bound == 500
+    monkeypatch.setenv("SEGWALK_OVERLAP", "0")
+    alone = chunk_plan.plan_chunk_size(big, "gpu", one_chunk)
+    assert alone.limited_by == "memory" and alone.bound == 1000
+    assert alone.bytes_per_trial == overlapped.bytes_per_trial / 2
+    # validate's nominal plan is the default runner's: overlap on.
+    assert chunk_plan.nominal_plan(big).bytes_per_trial == 2 * alone.bytes_per_trial

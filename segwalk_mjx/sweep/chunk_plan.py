@@ -5,8 +5,8 @@ memory (the batch must fit) and against what a kill loses (one chunk). The plan 
 largest size that
 
 1. fits ``MEMORY_FRACTION`` of the free memory of the device the run uses (GPU: its allocator's
-   free bytes, for ``CHUNKS_ON_DEVICE`` chunks at once; CPU: the host's available RAM), at
-   :func:`bytes_per_trial` per trial;
+   free bytes, for ``CHUNKS_ON_DEVICE`` chunks at once, one with ``SEGWALK_OVERLAP=0``; CPU: the
+   host's available RAM), at :func:`bytes_per_trial` per trial;
 2. is at most ``MAX_CHUNK`` of the platform;
 3. is at most the trials of the largest (segments, trial length) group (a chunk holds one
    group's trials, so a larger one would be padding);
@@ -63,7 +63,7 @@ class ChunkPlan:
     platform: str  # "cpu" | "gpu"
     free_bytes: float | None  # what the plan assumed was free (None: not known, no memory limit)
     measured: bool  # free_bytes was read from the device, not nominal
-    bytes_per_trial: float  # the largest group's, device side (GPU: times CHUNKS_ON_DEVICE)
+    bytes_per_trial: float  # the largest group's, device side (GPU: times the chunks it holds at once)
     limited_by: str  # "memory" | "max_chunk" | "trials": what set the upper bound
     bound: int  # the upper bound; chunk_size is the size at most this that pads least
     padding: float  # share of simulated trial-steps that are padding at chunk_size
@@ -117,17 +117,30 @@ def free_memory(platform: str) -> tuple[float | None, bool]:
     return NOMINAL_FREE_BYTES.get(platform), False
 
 
-def plan_chunk_size(sweep, platform: str, free_bytes: float | None = None, measured: bool = False) -> ChunkPlan:
+def overlap_enabled(platform: str | None) -> bool:
+    """Whether chunk k+1 simulates while chunk k is summarised and written: on a GPU, unless
+    ``SEGWALK_OVERLAP=0``; on CPU only with ``SEGWALK_OVERLAP=1``."""
+    if os.environ.get("SEGWALK_OVERLAP") in ("0", "1"):
+        return os.environ["SEGWALK_OVERLAP"] == "1"
+    return (platform or "cpu").lower() != "cpu"
+
+
+def plan_chunk_size(
+    sweep, platform: str, free_bytes: float | None = None, measured: bool = False, chunks_on_device: int | None = None
+) -> ChunkPlan:
     """The chunk size of ``sweep`` on ``platform`` with ``free_bytes`` free (module docstring).
-    On CPU the device is the host, so its memory bounds device and host parts together."""
+    On CPU the device is the host, so its memory bounds device and host parts together.
+    ``chunks_on_device``: chunks a GPU holds at once (None: CHUNKS_ON_DEVICE with overlap, else 1)."""
     from segwalk_mjx.sweep.cost import least_padding_chunk_size
 
     platform = "cpu" if platform == "cpu" else "gpu"
+    if chunks_on_device is None:
+        chunks_on_device = CHUNKS_ON_DEVICE if overlap_enabled(platform) else 1
     need = 0.0
     for n, duration in sweep.group_keys():
         samples = sweep.sim_config(n, duration).n_samples
         device, host = bytes_per_trial(n, samples)
-        need = max(need, device + host if platform == "cpu" else CHUNKS_ON_DEVICE * device)
+        need = max(need, device + host if platform == "cpu" else chunks_on_device * device)
     bounds = {"max_chunk": MAX_CHUNK[platform], "trials": largest_group_trials(sweep)}
     if free_bytes is not None:
         bounds["memory"] = max(1, int(MEMORY_FRACTION * free_bytes // need))
@@ -166,7 +179,7 @@ def sized_for_fewer_trials(sweep: Sweep, overrides: dict) -> tuple[Sweep, dict, 
 
 def nominal_plan(sweep) -> ChunkPlan:
     """The plan ``validate`` shows: the benchmarked GPU with its whole memory free."""
-    return plan_chunk_size(sweep, "gpu", NOMINAL_FREE_BYTES["gpu"], measured=False)
+    return plan_chunk_size(sweep, "gpu", NOMINAL_FREE_BYTES["gpu"], measured=False, chunks_on_device=CHUNKS_ON_DEVICE)
 
 
 def plan_auto_chunks(sweep: Sweep, info: dict, overrides: dict | None, log) -> tuple[Sweep, dict]:

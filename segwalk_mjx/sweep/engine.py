@@ -64,7 +64,7 @@ from pathlib import Path
 import numpy as np
 
 from segwalk_mjx.sweep.checks import _copy_restorable, _repair_text, check_results, diff_resolved
-from segwalk_mjx.sweep.chunk_plan import plan_auto_chunks, with_stored_chunk_size
+from segwalk_mjx.sweep.chunk_plan import overlap_enabled, plan_auto_chunks, with_stored_chunk_size
 from segwalk_mjx.sweep.config import Sweep, SweepError, UserError, load_sweep, sweep_from_dict, sweep_hash
 from segwalk_mjx.sweep.runner import _Run
 from segwalk_mjx.sweep.runtime import (
@@ -135,10 +135,7 @@ def _counts(sweep: Sweep) -> dict:
 def _execute(sweep: Sweep, store: ResultsDir, manifest: dict, *, nan_trial_ids, progress, log, rerun=()) -> dict:
     session = manifest["sessions"][-1]
     t0 = time.time()
-    overlap = (session.get("platform") or "cpu").lower() != "cpu"
-    if os.environ.get("SEGWALK_OVERLAP") in ("0", "1"):
-        overlap = os.environ["SEGWALK_OVERLAP"] == "1"
-    session["overlap"] = overlap
+    session["overlap"] = overlap = overlap_enabled(session.get("platform"))
 
     with _recorded(session, store, manifest, t0):
         run_class = _Run
