@@ -22,8 +22,7 @@ from segwalk_mjx.sweep.chunk_plan import CHUNKS_ON_DEVICE
 from segwalk_mjx.sweep.config import Chunk, Sweep
 from segwalk_mjx.sweep.runtime import group_simulator
 from segwalk_mjx.sweep.store import ResultsDir, atomic_write_npz, phaser_arrays_failed, phaser_failure_arrays
-from segwalk_mjx.sweep.terrain_edge import leave_mask, leave_samples, truncate_obs
-from segwalk_mjx.terrain.grid import DEFAULT_GRID
+from segwalk_mjx.sweep.terrain_edge import leave_mask, truncate_obs, walk_offs
 
 NOMINAL_ROLL = dims.NOMINAL_STANCE_ROLL  # rad, stance roll of the nominal standing height used by the fall test
 
@@ -182,12 +181,16 @@ class _Run:
         out = sim.collect(launched)
         return {k: (v if k == "time" else np.asarray(v)[:real]) for k, v in out.items()}
 
-    @staticmethod
-    def trial_obs(obs: dict, i: int) -> dict:
+    def terrain_grid(self, n_segments: int):
+        """The heightfield grid the trials of ``n_segments`` ran on."""
+        return self.sweep.sim_config(n_segments).robot.grid
+
+    def trial_obs(self, obs: dict, i: int) -> dict:
         one = _slice_obs(obs, i)
         one["diverged_flag"] = one["diverged"]
         # (T,) as fit_phaser_from_obs documents; samples off the terrain are left out like diverged ones.
-        one["diverged"] = np.asarray(one["diverged_series"], bool) | leave_mask(one, DEFAULT_GRID)
+        off = leave_mask(one, self.terrain_grid(int(one["seg_pos"].shape[1])))
+        one["diverged"] = np.asarray(one["diverged_series"], bool) | off
         return one
 
     # ---- rows ----------------------------------------------------------------------------------
@@ -203,9 +206,7 @@ class _Run:
         cases = sweep.case_of(chunk_ids)
         # A trial that walked off the terrain ends where it left it (terrain_edge); one whose
         # physics diverged first stays a diverged trial.
-        leave = leave_samples(np.asarray(obs["seg_pos"]), sweep.sim_config(n).robot.grid)
-        series = np.asarray(obs["diverged_series"], bool)
-        leave[[lv >= 0 and bool(series[i, :lv].any()) for i, lv in enumerate(leave)]] = -1
+        leave = walk_offs(obs, self.terrain_grid(n))
         left = leave >= 0
         metrics = {k: np.full(len(chunk_ids), np.nan) for k in SUMMARY_KEYS}
         metrics["fell"] = np.zeros(len(chunk_ids), bool)

@@ -41,6 +41,15 @@ def leave_samples(seg_pos: np.ndarray, grid, margin: float = EDGE_MARGIN) -> np.
     return np.where(out.any(axis=1), np.argmax(out, axis=1), -1).astype(np.int64)
 
 
+def walk_offs(obs: dict, grid) -> np.ndarray:
+    """(B,) sample at which each trial of a batched rollout dict left the terrain, -1 if it did
+    not, or if its physics diverged first (it stays a diverged trial)."""
+    leave = leave_samples(np.asarray(obs["seg_pos"]), grid)
+    series = np.asarray(obs["diverged_series"], bool)  # (B, T)
+    first_divergence = np.where(series.any(axis=1), np.argmax(series, axis=1), series.shape[1])
+    return np.where(first_divergence < leave, -1, leave)
+
+
 def truncate_obs(obs: dict, stop: int) -> dict:
     """A one-trial or batched rollout dict cut to its first ``stop`` samples (``time`` too).
 
