@@ -31,7 +31,9 @@ for sweep in "$@"; do dirs+=("runs/$(basename "$sweep" .toml)_gpu"); done
 for sweep in "$@"; do
   dir=runs/$(basename "$sweep" .toml)_gpu
   left=$((end - SECONDS)); [ "$left" -gt 20 ] || { echo "no time left for $sweep"; continue; }
-  if [ -f "$dir/manifest.json" ]; then cmd=(resume "$dir"); else cmd=(run "$sweep" --out "$dir"); fi
+  # RESUME_ARGS (e.g. "--segments 3"): options for a resume, such as running one robot's half first.
+  # shellcheck disable=SC2206
+  if [ -f "$dir/manifest.json" ]; then cmd=(resume "$dir" ${RESUME_ARGS:-}); else cmd=(run "$sweep" --out "$dir"); fi
   echo "== $sweep ($left s left)"
   timeout -s INT "$left" python3 -m segwalk_mjx.cli "${cmd[@]}" --device gpu --no-progress 2>&1 | grep -v "import warp\|import mujoco_warp"
   echo "exit ${PIPESTATUS[0]}"

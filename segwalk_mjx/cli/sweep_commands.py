@@ -96,6 +96,13 @@ def _args_resume(p):
     p.add_argument("dir", metavar="DIR")
     p.add_argument("--sweep", metavar="SWEEP.toml", help="check this sweep file against the stored sweep")
     add_runtime_args(p, resume=True)
+    p.add_argument(
+        "--segments",
+        type=int,
+        nargs="+",
+        metavar="N",
+        help="run only the pending chunks of robots of these lengths this session (the run stays partial)",
+    )
     where = p.add_mutually_exclusive_group()
     add_ray_arg(where)  # default: as the run was started (the manifest's runtime.ray)
     where.add_argument("--local", action="store_true", help="run in this process although the run used Ray")
@@ -111,6 +118,7 @@ def cmd_resume(args) -> int:
         argv=["segwalk", *args._argv],
         progress=not args.no_progress,
         use_ray=False if args.local else args.ray,
+        segments=args.segments,
     )
     print_result(res)
     return 0

@@ -12,6 +12,7 @@ import time
 
 import numpy as np
 
+from segwalk_mjx.sweep.chunk_plan import with_stored_chunk_size
 from segwalk_mjx.sweep.config import Sweep, UserError
 from segwalk_mjx.sweep.store import SWEEP_COPY, TRIALS, ResultsDir, check_file, file_record
 
@@ -98,7 +99,8 @@ def _session_start(session: dict) -> float | None:
 def status(out) -> dict:
     """Progress of the results directory ``out``: its manifest, ledger and a check of its files.
 
-    ``state``: running (a process holds the lock), interrupted, complete, or damaged (complete,
+    ``state``: running (a process holds the lock), interrupted, partial (``resume --segments``
+    ran), complete, or damaged (complete,
     but a file is damaged: resume repairs it). ``damaged`` maps each damaged file to its problem
     (sizes are compared here; resume also compares checksums). The rate is that of the latest
     session, over its whole wall time so far (compile included, so it errs low at first); an ETA
@@ -128,6 +130,8 @@ def status(out) -> dict:
         state = "running"
     elif complete:
         state = "damaged" if damaged else "complete"
+    elif manifest.get("status") == "partial":
+        state = "partial"
     else:
         state = "interrupted"
     info = {
@@ -199,6 +203,7 @@ def format_status(info: dict) -> str:
     state = info["state"]
     text = {
         "interrupted": f"interrupted (continue with `segwalk resume {path}`)",
+        "partial": f"partial: the last session ran some robots' chunks (`segwalk resume {path}` runs the rest)",
         "damaged": f"complete but damaged (`segwalk resume {path}` repairs it)",
     }.get(state, state)
     lines = [
@@ -233,3 +238,41 @@ def diff_resolved(a: dict, b: dict, prefix: str = "") -> list[str]:
         elif va != vb:
             out.append(f"{key} {va!r} -> {vb!r}")
     return out
+
+
+def prepare_run_dir(sweep: Sweep, out) -> ResultsDir | dict:
+    """Check ``out`` for ``segwalk run``: a ResultsDir to start in, or a dict if already complete."""
+    store = ResultsDir(out)
+    p = store.path
+    if p.exists() and not p.is_dir():
+        raise UserError(f"cannot write results directory {p}: it is a file; choose another --out")
+    if store.has_manifest():
+        m = store.read_manifest()
+        if sweep.chunk_size_auto:  # the same sweep, if it is, ran at the size its run planned
+            sweep = with_stored_chunk_size(sweep, m)
+        if m.get("sweep_hash") != sweep.hash:
+            raise UserError(
+                f"--out {p} already holds results of another sweep ({m.get('name')!r}, hash "
+                f"{str(m.get('sweep_hash'))[:12]} vs {sweep.hash[:12]}); choose another --out, or continue that "
+                f"sweep with `segwalk resume {p}`"
+            )
+        if m.get("status") == "complete":
+            why = store.check_table(m, deep=False)
+            if why is None:
+                return {"status": "already complete", "path": str(p), **m.get("results", {})}
+            raise UserError(
+                f"--out {p} holds this sweep's results, but {store.trials_path.name} is damaged ({why}); "
+                f"repair it with `segwalk resume {p}`"
+            )
+        raise UserError(f"--out {p} holds an unfinished run of this sweep; continue it with `segwalk resume {p}`")
+    if p.is_dir() and not store.is_empty_dir():
+        raise UserError(f"--out {p} is not empty and holds no segwalk manifest; choose another --out")
+    # Walk up to the first existing parent to report a file in the way or a read-only place.
+    parent = p
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir():
+        raise UserError(f"cannot write results directory {p}: {parent} is a file; choose another --out")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise UserError(f"cannot write results directory {p}: {parent} is not writable; choose another --out")
+    return store

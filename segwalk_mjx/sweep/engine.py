@@ -48,7 +48,8 @@ available (and chaotic contact dynamics amplify a 1-ulp difference within a seco
 ``deterministic_cpu=False`` (``--native-cpu-math``) turns it off. ``resume`` keeps both.
 
 Here: the lifecycle (steps 1 and 5, resume's repairs). ``runtime``: Runtime, simulators, provenance;
-``runner``: the chunk runner ``_Run`` (steps 2-4); ``checks``: :func:`check_results`, ``segwalk status``.
+``runner``: the chunk runner ``_Run`` (steps 2-4); ``checks``: :func:`check_results`, ``segwalk status``,
+:func:`prepare_run_dir`.
 """
 
 from __future__ import annotations
@@ -63,7 +64,7 @@ from pathlib import Path
 
 import numpy as np
 
-from segwalk_mjx.sweep.checks import _copy_restorable, _repair_text, check_results, diff_resolved
+from segwalk_mjx.sweep.checks import _copy_restorable, _repair_text, check_results, diff_resolved, prepare_run_dir
 from segwalk_mjx.sweep.chunk_plan import overlap_enabled, plan_auto_chunks, with_stored_chunk_size
 from segwalk_mjx.sweep.config import Sweep, SweepError, UserError, load_sweep, sweep_from_dict, sweep_hash
 from segwalk_mjx.sweep.runner import _Run
@@ -87,6 +88,7 @@ from segwalk_mjx.sweep.store import (
     atomic_write_parquet,
     check_file,
     now_iso,
+    recorded_session,
 )
 
 
@@ -132,12 +134,16 @@ def _counts(sweep: Sweep) -> dict:
     }
 
 
-def _execute(sweep: Sweep, store: ResultsDir, manifest: dict, *, nan_trial_ids, progress, log, rerun=()) -> dict:
+def _execute(
+    sweep: Sweep, store: ResultsDir, manifest: dict, *, nan_trial_ids, progress, log, rerun=(), segments=None
+) -> dict:
+    """Run the pending chunks (only those of robots of ``segments`` segments, if given) and, once
+    every chunk is done, write ``trials.parquet`` and complete the manifest."""
     session = manifest["sessions"][-1]
     t0 = time.time()
     session["overlap"] = overlap = overlap_enabled(session.get("platform"))
 
-    with _recorded(session, store, manifest, t0):
+    with recorded_session(session, store, manifest, t0):
         run_class = _Run
         if session.get("ray"):
             from segwalk_mjx.sweep.ray_backend import RayRun as run_class
@@ -150,8 +156,16 @@ def _execute(sweep: Sweep, store: ResultsDir, manifest: dict, *, nan_trial_ids, 
             log=log,
             overlap=overlap,
             rerun=rerun,
+            segments=segments,
         )
         run.run()
+        left = sweep.n_chunks() - len(store.done_chunks())
+        if segments is not None and left:
+            session.update(end_time=now_iso(), wall_s=round(time.time() - t0, 3), status="partial")
+            manifest["status"] = "partial"
+            store.write_manifest(manifest)
+            log(f"ran the chunks of {_listed(segments)} segments; {left} chunks left: `segwalk resume {store.path}`")
+            return {"status": "partial", "path": str(store.path), "chunks_left": left}
         df, table_record = _finalize(sweep, store)
         # Count failed phasers of cases finished in earlier sessions too.
         for case in sweep.cases:
@@ -190,44 +204,6 @@ def _new_session(argv, runtime_info) -> dict:
         "pid": os.getpid(),
         **(runtime_info or {}),
     }
-
-
-def prepare_run_dir(sweep: Sweep, out) -> ResultsDir | dict:
-    """Check ``out`` for ``segwalk run``: a ResultsDir to start in, or a dict if already complete."""
-    store = ResultsDir(out)
-    p = store.path
-    if p.exists() and not p.is_dir():
-        raise UserError(f"cannot write results directory {p}: it is a file; choose another --out")
-    if store.has_manifest():
-        m = store.read_manifest()
-        if sweep.chunk_size_auto:  # the same sweep, if it is, ran at the size its run planned
-            sweep = with_stored_chunk_size(sweep, m)
-        if m.get("sweep_hash") != sweep.hash:
-            raise UserError(
-                f"--out {p} already holds results of another sweep ({m.get('name')!r}, hash "
-                f"{str(m.get('sweep_hash'))[:12]} vs {sweep.hash[:12]}); choose another --out, or continue that "
-                f"sweep with `segwalk resume {p}`"
-            )
-        if m.get("status") == "complete":
-            why = store.check_table(m, deep=False)
-            if why is None:
-                return {"status": "already complete", "path": str(p), **m.get("results", {})}
-            raise UserError(
-                f"--out {p} holds this sweep's results, but {store.trials_path.name} is damaged ({why}); "
-                f"repair it with `segwalk resume {p}`"
-            )
-        raise UserError(f"--out {p} holds an unfinished run of this sweep; continue it with `segwalk resume {p}`")
-    if p.is_dir() and not store.is_empty_dir():
-        raise UserError(f"--out {p} is not empty and holds no segwalk manifest; choose another --out")
-    # Walk up to the first existing parent to report a file in the way or a read-only place.
-    parent = p
-    while not parent.exists():
-        parent = parent.parent
-    if not parent.is_dir():
-        raise UserError(f"cannot write results directory {p}: {parent} is a file; choose another --out")
-    if not os.access(parent, os.W_OK | os.X_OK):
-        raise UserError(f"cannot write results directory {p}: {parent} is not writable; choose another --out")
-    return store
 
 
 def run_sweep(
@@ -345,9 +321,14 @@ def resume_sweep(
     progress: bool = True,
     log=None,
     use_ray: str | bool | None = None,
+    segments: list[int] | None = None,
 ) -> dict:
     """Continue the run in ``out``; refuse if its sweep (stored copy, original file or
     ``sweep_file``) changed since the run started.
+
+    ``segments``: this session runs only the pending chunks of robots of these lengths (the most
+    wanted half of a sweep first, when device time is short); the run stays partial until a
+    resume without it runs the rest.
 
     ``runtime``: run with exactly these settings. Without it the run's recorded settings are
     kept (``recorded_runtime``: device, devices, cache, CPU math), with ``runtime_overrides``
@@ -369,6 +350,11 @@ def resume_sweep(
         sweep = sweep_from_dict(stored, source=str(store.manifest_path))
     except SweepError as exc:
         raise UserError([f"resume: the stored sweep no longer validates: {m}" for m in exc.messages]) from None
+
+    if segments is not None and not set(segments) <= set(sweep.groups()):
+        raise UserError(
+            f"resume: --segments {_listed(segments)}: this sweep's robots have {_listed(sweep.groups())} segments"
+        )
 
     def check(path: Path, what: str, required: bool):
         if not path.is_file():
@@ -436,7 +422,7 @@ def resume_sweep(
         if damaged:
             session["damaged"] = [f"{rel}: {why}" for rel, why in damaged.items()]
         store.write_manifest(manifest)
-        with _recorded(session, store, manifest):  # JAX's start, and anything before _execute
+        with recorded_session(session, store, manifest):  # JAX's start, and anything before _execute
             address = (manifest.get("runtime") or {}).get("ray") if use_ray is None else (use_ray or None)
             runtime = dataclasses.replace(runtime, ray=address)
             if address and use_ray is None:
@@ -464,33 +450,19 @@ def resume_sweep(
             nan_ids = manifest.get("testing", {}).get("nan_trial_ids", [])
             done = len(set(store.done_chunks()) - rerun)
             log(f"resuming {sweep.name!r}: {done} of {sweep.n_chunks()} chunks done")
-            return _execute(sweep, store, manifest, nan_trial_ids=nan_ids, progress=progress, log=log, rerun=rerun)
+            return _execute(
+                sweep,
+                store,
+                manifest,
+                nan_trial_ids=nan_ids,
+                progress=progress,
+                log=log,
+                rerun=rerun,
+                segments=segments,
+            )
     finally:
         store.unlock()
 
 
-@contextlib.contextmanager
-def _recorded(session: dict, store: ResultsDir, manifest: dict, t0: float | None = None):
-    """Record in ``session`` how the block ended if it raised: failed, or interrupted (with the
-    signal), also when the signal watcher stops the process while the main thread is in XLA."""
-    from segwalk_mjx import signals
-
-    t0 = time.time() if t0 is None else t0
-
-    def stopped(status: str, signum: int | None = None):
-        session.update(end_time=now_iso(), wall_s=round(time.time() - t0, 3), status=status)
-        if signum is not None:
-            session["signal"] = signals.describe(signum)
-        with contextlib.suppress(Exception):
-            store.write_manifest(manifest)
-
-    handle = signals.on_stop(lambda signum: stopped("interrupted", signum))
-    try:
-        yield
-    except BaseException as exc:
-        if not isinstance(exc, Exception):
-            signals.acknowledge()  # we are stopping: do not raise it again
-        stopped("failed" if isinstance(exc, Exception) else "interrupted", getattr(exc, "signum", None))
-        raise
-    finally:
-        signals.remove(handle)
+def _listed(values) -> str:
+    return ", ".join(str(v) for v in sorted(set(values)))

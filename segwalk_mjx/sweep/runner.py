@@ -68,9 +68,20 @@ def fit_phaser_arrays(trial_obs: list[dict], order: int) -> tuple[dict, object]:
 
 class _Run:
     def __init__(
-        self, sweep: Sweep, store: ResultsDir, manifest: dict, *, nan_trial_ids, progress, log, overlap=False, rerun=()
+        self,
+        sweep: Sweep,
+        store: ResultsDir,
+        manifest: dict,
+        *,
+        nan_trial_ids,
+        progress,
+        log,
+        overlap=False,
+        rerun=(),
+        segments=None,
     ):
         self.sweep = sweep
+        self.segments = None if segments is None else set(segments)  # run only these robots' chunks
         self.rerun = set(rerun)  # chunk ids to simulate again although their files check out
         self.overlap = overlap  # summarise/write chunk k in a worker thread while chunk k+1 simulates
         self._pool = None
@@ -437,6 +448,8 @@ class _Run:
         self.done_trials = sum(len(c.trial_ids) for c in chunks if c.chunk_id in done)
         self.done_diverged = sum(int(done[c]["diverged"]) for c in done)
         pending = [c for c in chunks if c.chunk_id not in done]
+        if self.segments is not None:
+            pending = [c for c in pending if c.n_segments in self.segments]
         self.bar = tqdm(
             total=len(chunks),
             initial=len(chunks) - len(pending),

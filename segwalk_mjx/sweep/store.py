@@ -392,3 +392,30 @@ def _ids(paths) -> list[int]:
 
 def now_iso() -> str:
     return time.strftime("%Y-%m-%dT%H:%M:%S%z", time.localtime())
+
+
+@contextlib.contextmanager
+def recorded_session(session: dict, store: ResultsDir, manifest: dict, t0: float | None = None):
+    """Record in ``session`` how the block ended if it raised: failed, or interrupted (with the
+    signal), also when the signal watcher stops the process while the main thread is in XLA."""
+    from segwalk_mjx import signals
+
+    t0 = time.time() if t0 is None else t0
+
+    def stopped(status: str, signum: int | None = None):
+        session.update(end_time=now_iso(), wall_s=round(time.time() - t0, 3), status=status)
+        if signum is not None:
+            session["signal"] = signals.describe(signum)
+        with contextlib.suppress(Exception):
+            store.write_manifest(manifest)
+
+    handle = signals.on_stop(lambda signum: stopped("interrupted", signum))
+    try:
+        yield
+    except BaseException as exc:
+        if not isinstance(exc, Exception):
+            signals.acknowledge()  # we are stopping: do not raise it again
+        stopped("failed" if isinstance(exc, Exception) else "interrupted", getattr(exc, "signum", None))
+        raise
+    finally:
+        signals.remove(handle)
