@@ -49,7 +49,7 @@ from segwalk_mjx.report.cases import (  # noqa: F401  (re-exported: their old ho
 )
 from segwalk_mjx.report.results import Results, load_results  # noqa: F401
 from segwalk_mjx.report.tables import _figure_md, _fmt, _md_table, _median, _quantile_text, outcome_table
-from segwalk_mjx.sweep.runtime import commits_text
+from segwalk_mjx.sweep.runtime import commits_text, devices_text
 from segwalk_mjx.sweep.store import FIGURES, REPORT
 
 FIGURES_DIR = FIGURES
@@ -79,9 +79,8 @@ def _header(results: Results) -> str:
     else:
         segments = (sweep.get("robot") or {}).get("segments")
         terrains = ", ".join((sweep.get("terrain") or {}).get("kinds", []))
-    device_text = (
-        f"{device.get('platform', '?')} ({device.get('device_kind', '?')}, {device.get('device_count', '?')} device(s))"
-    )
+    kinds = devices_text(m, results.store.read_ledger())
+    device_text = f"{device.get('platform', '?')} ({kinds}, {device.get('device_count', '?')} device(s))"
     run_time = (
         f"{_fmt(m.get('wall_s', math.nan), 4)} s over {len(m.get('sessions', []))} session(s); "
         f"{m.get('start_time', '?')} to {m.get('end_time', '?')}"

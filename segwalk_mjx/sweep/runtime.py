@@ -299,6 +299,34 @@ def commits_text(manifest: dict) -> str:
     return ", then ".join(seen)
 
 
+def devices_text(manifest: dict, ledger: list[dict]) -> str:
+    """The card(s) a run's chunks ran on: the manifest's device, or, for a run resumed on other
+    cards, each card with its chunks from the ledger ('H100 (chunks 0-2), H200 (chunks 3-9)')."""
+    first = manifest.get("device") or {}
+    sessions = manifest.get("sessions") or []
+    by_kind: dict[str, list[int]] = {}
+    for entry in ledger:
+        i = entry.get("session")
+        session = sessions[i] if isinstance(i, int) and 0 <= i < len(sessions) else {}
+        by_kind.setdefault(str(session.get("device_kind") or first.get("device_kind") or "?"), []).append(
+            int(entry["chunk"])
+        )
+    if len(by_kind) <= 1:
+        return str(first.get("device_kind", "?"))
+    return ", ".join(f"{kind} (chunks {_ranges(chunks)})" for kind, chunks in by_kind.items())
+
+
+def _ranges(ids: list[int]) -> str:
+    """[0, 1, 2, 5, 7, 8] -> '0-2, 5, 7-8'."""
+    ids, runs = sorted(set(ids)), []
+    for i in ids:
+        if runs and i == runs[-1][1] + 1:
+            runs[-1][1] = i
+        else:
+            runs.append([i, i])
+    return ", ".join(f"{a}" if a == b else f"{a}-{b}" for a, b in runs)
+
+
 def code_change_warning(first: dict | None, now: dict) -> str | None:
     """A resume's warning when its code is not the code the run started with (None if it is)."""
     first = first or {}
