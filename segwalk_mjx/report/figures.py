@@ -332,8 +332,8 @@ def distributions_figure(df, seed: int = 0) -> Figure:
 
 
 def success_figure(df) -> Figure:
-    """Success rate (locked, not fell, not diverged) per terrain and robot length, with 95%
-    Wilson intervals; also drawn: the share of trials that did not fall and did not diverge
+    """Success rate (locked, not fell, not diverged, traversed) per terrain and robot length, with
+    95% Wilson intervals; also drawn: the share of trials that did not fall and did not diverge
     (hollow markers)."""
     groups = _groups(df)
     if not groups:
@@ -355,21 +355,23 @@ def success_figure(df) -> Figure:
         ax.bar(x, rate, width=width, color=color, alpha=0.6)
         if total:
             ax.errorbar(x, rate, yerr=[[max(0.0, rate - low)], [max(0.0, high - rate)]], color="k", capsize=3, lw=1)
+        standing = upright[sel].mean() if total else np.nan
         ax.scatter(
             [x],
-            [upright[sel].mean() if total else np.nan],
+            [standing],
             marker="o",
             facecolors="none",
             edgecolors="k",
             s=18,
             zorder=4,
         )
-        ax.text(x, min(1.0, high) + 0.02, f"{k}/{total}", ha="center", va="bottom", fontsize=7)
+        top = min(1.0, np.nanmax([high, standing]))  # above the hollow marker too
+        ax.text(x, top + 0.02, f"{k}/{total}", ha="center", va="bottom", fontsize=7)
     ax.set_xticks(ticks)
     ax.set_xticklabels(terrains)
     ax.set_xlim(-0.6, len(terrains) - 0.4)
     ax.set_ylim(0.0, 1.15)
-    ax.set_ylabel("success rate (locked, upright, finite)")
+    ax.set_ylabel("success rate (locked, upright, finite, traversed)")
     ax.grid(alpha=0.3, axis="y")
     from matplotlib.lines import Line2D
     from matplotlib.patches import Patch
