@@ -3,8 +3,8 @@
 The hill (2.4 m foot to foot, +-13.3 degrees) starts 0.5-0.7 m ahead; a trial counts as
 ``traversed`` when the body centroid ends past ``feature_end("hill")`` = 3.1 m. 45 s at the
 hexapod's 0.1 m/s on flat ground is enough to cross it. One compile of one shape (about 25 s)
-plus 4 trials x 22,500 steps. The stairs (10 up, a landing, 10 down) end by 4.7 m; 70 s, 6
-trials x 35,000 steps (about 2 minutes on 2 cores).
+plus 4 trials x 22,500 steps. The stairs (10 up, a landing, 10 down) end by 4.7 m; 70 s, 8
+trials x 35,000 steps (about 3 minutes on 2 cores).
 """
 
 import os
@@ -50,8 +50,9 @@ def test_traversed_means_the_body_passed_the_feature(hill_table):
 def test_a_hexapod_crosses_the_hill(hill_table):
     """Some hexapods climb the hill and come down again; many tip over on the uphill.
 
-    On one H100 at 1,000 trials (docs/results/README.md) 42% of hexapods traversed the hill and 59%
-    fell; these 4 seeded trials: 1 crossed, 3 fell about 0.5 m in, on the first slope.
+    At 1,000 GPU trials (docs/results/paper_gpu/) 64% of hexapods crossed the hill and 29% fell;
+    these 4 seeded trials (run alone, with the CPU determinism flag): 2 crossed, 2 fell 0.5-0.6 m
+    in, on the first slope.
     """
     t = hill_table
     crossed = t["traversed"].to_numpy(bool) & ~t["fell"].to_numpy(bool)
@@ -59,23 +60,23 @@ def test_a_hexapod_crosses_the_hill(hill_table):
     assert np.nanmedian(t["speed_mps"]) > 0.0
 
 
-# The paper's advice for hard ground (line 219: larger T_rise and T_fall): with Table I's 0.1 s /
-# 0.1 s 6.9% of hexapods cross the stairs without falling on one H100, with T_fall = 0.5 s 38% (50 trials,
-# docs/results/README.md); 6 trials leave a 6% chance that none crosses where the dynamics round
-# differently.
+# Table I on the stairs: 25% of hexapods succeed at 1,000 GPU trials (docs/results/paper_gpu/).
+# Which of these 8 cross depends on the CPU's rounding (chaotic contact dynamics): with JAX started
+# before the sweep could add the CPU determinism flag, as in the full test suite, trials 1, 4 and 7
+# cross; with the flag (this test alone), trials 0 and 7 (both walk off the grid after crossing).
+# Where the rounding differs again, the chance that none of 8 crosses is 10% at the GPU run's 25%.
 STAIRS_SWEEP = {
-    "sweep": {"name": "stairs-cpu", "seed": 3, "trials": 6, "chunk_size": 6, "duration_s": 70.0},
+    "sweep": {"name": "stairs-cpu", "seed": 2024, "trials": 8, "chunk_size": 8, "duration_s": 70.0},
     "robot": {"segments": [3]},
     "terrain": {"kinds": ["stairs"]},
-    "params": {"t_rise": 0.1, "t_fall": 0.5},
-    "metrics": {"calibration_trials": 6},
+    "metrics": {"calibration_trials": 8},
     "output": {"timeseries_trials": 0},
 }
 
 
 def test_a_hexapod_crosses_the_stairs(tmp_path):
-    """Up ten risers, over the landing and down ten: on this CPU trials 0 and 4 of these 6 cross
-    (centroid travel 5.5 m) and the other 4 fall on the way up, within 1.1 m."""
+    """Up ten risers, over the landing and down ten (centroid travel past 4.6 m); the others fall
+    on the way up, within 1.2 m, or walk off the grid."""
     os.environ.setdefault("JAX_PLATFORMS", "cpu")
     out = tmp_path / "run"
     run_sweep(sweep_from_dict(STAIRS_SWEEP), out, runtime=Runtime(device="cpu"), progress=False, log=lambda _: None)
