@@ -159,8 +159,9 @@ def _execute(
             segments=segments,
         )
         run.run()
-        left = sweep.n_chunks() - len(store.done_chunks())
-        if segments is not None and left:
+        # Only a --segments session can end with chunks left (files are checked only then).
+        left = sweep.n_chunks() - len(store.done_chunks()) if segments is not None else 0
+        if left:
             session.update(end_time=now_iso(), wall_s=round(time.time() - t0, 3), status="partial")
             manifest["status"] = "partial"
             store.write_manifest(manifest)

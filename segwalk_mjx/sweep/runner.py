@@ -448,11 +448,12 @@ class _Run:
         self.done_trials = sum(len(c.trial_ids) for c in chunks if c.chunk_id in done)
         self.done_diverged = sum(int(done[c]["diverged"]) for c in done)
         pending = [c for c in chunks if c.chunk_id not in done]
-        if self.segments is not None:
+        done_count = len(chunks) - len(pending)
+        if self.segments is not None:  # this session's share; the others' chunks are neither done nor counted
             pending = [c for c in pending if c.n_segments in self.segments]
         self.bar = tqdm(
-            total=len(chunks),
-            initial=len(chunks) - len(pending),
+            total=done_count + len(pending),
+            initial=done_count,
             unit="chunk",
             desc=sweep.name,
             file=sys.stderr,
