@@ -35,3 +35,32 @@ def test_devices_text_names_each_card_with_its_chunks():
     assert devices_text(manifest, ledger) == f"{h100} (chunks 0-2, 4), {h200} (chunks 3, 5-6)"
     assert devices_text(manifest, ledger[:3]) == h100  # one card: named once
     assert devices_text({}, []) == "?"
+
+
+def _runtime_info(start_jax_first: bool) -> dict:
+    """configure_runtime's manifest info in a fresh interpreter (this one's JAX has started)."""
+    import json
+    import subprocess
+    import sys
+
+    code = (
+        "import json, os; os.environ.pop('XLA_FLAGS', None); import jax\n"
+        + ("jax.devices()\n" if start_jax_first else "")
+        + "from segwalk_mjx.sweep.runtime import Runtime, configure_runtime\n"
+        "info = configure_runtime(Runtime(device='cpu', use_cache=False), log=lambda m: None)\n"
+        "print(json.dumps({k: info[k] for k in ('xla_flags', 'jax_started_before_runtime')}))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def test_manifest_says_when_jax_started_before_its_flags_were_set():
+    before = _runtime_info(start_jax_first=False)
+    assert before["jax_started_before_runtime"] is False
+    late = _runtime_info(start_jax_first=True)
+    assert late["jax_started_before_runtime"] is True
+    # The CPU determinism flag is recorded only where it could still take effect.
+    import platform
+
+    if platform.machine().lower() in ("x86_64", "amd64"):
+        assert "xla_cpu_max_isa" in before["xla_flags"] and "xla_cpu_max_isa" not in late["xla_flags"]

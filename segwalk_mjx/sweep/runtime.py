@@ -124,6 +124,8 @@ def configure_runtime(rt: Runtime, log=None) -> dict:
         else:
             os.environ["XLA_FLAGS"] = (flags + " " + CPU_DETERMINISM_FLAG).strip()
     info["xla_flags"] = os.environ.get("XLA_FLAGS", "")
+    # XLA reads its flags when JAX starts: if it already had, xla_flags may not be what ran.
+    info["jax_started_before_runtime"] = initialized
     info["deterministic_cpu"] = rt.deterministic_cpu
     if rt.device is not None:
         if rt.device not in ("cpu", "gpu"):
@@ -234,6 +236,7 @@ def results_depend_on(info: dict, versions: dict) -> dict:
         "platform": info.get("platform"),
         "device_kind": info.get("device_kind"),
         "xla_flags": info.get("xla_flags"),
+        "jax_started_before_runtime": info.get("jax_started_before_runtime"),
         "batch_block": blocks,
         "versions": {k: versions.get(k) for k in ("jax", "jaxlib", "mujoco", "mujoco-mjx")},
         # Sub-batches of a fixed size: bit-identical at any chunk size and batch position.
