@@ -6,6 +6,10 @@
 set -uo pipefail
 limit=${1:?seconds}; shift
 export XLA_FLAGS=--xla_gpu_triton_gemm_any=true
+# What travels to the device is at most 64 MiB: this repository (~29 MiB) and .whl. The wheels of
+# ../shared/tools/device-wheels are ~36 MiB, so leave pyopengl's (3 MB; rendering only) out of
+# .whl; MUJOCO_GL=disable keeps mujoco from looking for it.
+export MUJOCO_GL=disable
 # The compilation cache travels with the results (compiles took 1-3 minutes a call): a next call
 # that carries runs/jax_cache and lands on the same card kind skips them (another kind misses).
 export SEGWALK_CACHE_DIR=$PWD/runs/jax_cache
