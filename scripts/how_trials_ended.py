@@ -11,13 +11,13 @@ Usage: python scripts/how_trials_ended.py RESULTS_DIR [--segments 3] [--terrain 
 from __future__ import annotations
 
 import argparse
+import math
 
 import numpy as np
 
 from segwalk_mjx.report.report import load_results
 from segwalk_mjx.report.stats import success_mask, wilson_interval
-
-FEATURE_TERRAINS = ("hill", "stairs")  # `traversed` is True elsewhere: there is nothing to cross
+from segwalk_mjx.terrain.kinds import feature_end
 
 
 def _q(values) -> str:
@@ -42,11 +42,12 @@ def main(argv=None) -> int:
         low, high = wilson_interval(k, total)
         fell, left, crossed = (d[c].fillna(False).to_numpy(bool) for c in ("fell", "left_terrain", "traversed"))
         drift = np.abs(d["heading_drift_rad"].to_numpy(float))
+        has_feature = math.isfinite(feature_end(terrain))  # elsewhere there is nothing to cross
         print(f"{n} segments, {terrain}: success {k}/{total} [{100 * low:.1f}, {100 * high:.1f}]%")
         print(
             f"  fell {fell.sum()}: progress {_q(d['progress_m'][fell])} m, largest roll "
             f"{_q(d['roll_maxabs_rad'][fell])} rad, heading drift {_q(drift[fell])} rad"
-            + (f"; fell after crossing {(fell & crossed).sum()}" if terrain in FEATURE_TERRAINS else "")
+            + (f"; fell after crossing {(fell & crossed).sum()}" if has_feature else "")
         )
         print(f"  did not fall: heading drift {_q(drift[~fell])} rad")
         for name, sel in (("before", left & ~crossed), ("after", left & crossed)):

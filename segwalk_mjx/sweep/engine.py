@@ -288,11 +288,7 @@ def start_results_dir(
         "start_time": now_iso(),
         "argv": list(argv or sys.argv),
         "status": "running",
-        "runtime": {
-            "deterministic_cpu": deterministic_cpu,
-            "batch_block": info.get("batch_block"),
-            "jax_started_before_runtime": info.get("jax_started_before_runtime"),
-        },
+        "runtime": {"deterministic_cpu": deterministic_cpu, "batch_block": info.get("batch_block")},
         "testing": {"nan_trial_ids": sorted(int(i) for i in nan_trial_ids)},
         "sessions": [_new_session(argv, info)],
     }
