@@ -122,21 +122,28 @@ def bench_bare_mjx(robot: RobotConfig, terrain: str, batch: int, s: BenchSetting
     phase = jnp.linspace(0, 2 * np.pi, sim.mj_model.nu)
     qpos_ctrl0 = st0.profile.position.reshape(batch, -1)
 
+    # Only the per-trial fields are arguments, the shared model is closed over as in the engine:
+    # a closed-over batched model became 3.5 GB of constants at batch 8,192 on the GPU
+    # (2026-12-22), and its compile ran past the call's limit.
+    per_trial = {"hfield_data": mb.hfield_data, "opt.gravity": mb.opt.gravity}
+
     @jax.jit
-    def run(d):
+    def run(per_trial, qpos_ctrl0, d):
+        m = sim.mx.tree_replace(per_trial)
+
         def step(d, t):
             ctrl = qpos_ctrl0 + 0.3 * jnp.sin(2 * np.pi * 0.8 * t * sim.cfg.dt + phase)
-            d = jax.vmap(mjx.step, in_axes=(axes, 0))(mb, d.replace(ctrl=ctrl))
+            d = jax.vmap(mjx.step, in_axes=(axes, 0))(m, d.replace(ctrl=ctrl))
             return d, None
 
         d, _ = jax.lax.scan(step, d, jnp.arange(n_steps))
         return d
 
     t0 = time.perf_counter()
-    d = run(st0.data)
+    d = run(per_trial, qpos_ctrl0, st0.data)
     jax.block_until_ready(d.qpos)
     first = time.perf_counter() - t0
-    med = _median_time(lambda: jax.block_until_ready(run(st0.data).qpos), s.repeats)
+    med = _median_time(lambda: jax.block_until_ready(run(per_trial, qpos_ctrl0, st0.data).qpos), s.repeats)
     bad = int((~jnp.isfinite(d.qpos).all(axis=1)).sum())
     return dict(
         row="b_bare_mjx_step",
