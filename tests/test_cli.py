@@ -467,7 +467,7 @@ def test_validate_prints_the_cost(capsys, good):
     assert "cost: 1.2e+04 env-steps in 3 chunks" in out, out
     assert "on disk" in out
     assert "time on cpu" in out and "docs/bench/cpu" in out
-    assert "time on gpu (NVIDIA H100" in out and "docs/bench/h100_3seg_rough.json" in out
+    assert "time on gpu (NVIDIA H100" in out and "docs/bench/h100_3seg_rough_" in out
     code, out, _ = segwalk(capsys, "validate", good, "--device", "cpu")
     assert "time on cpu" in out and "time on gpu" not in out
 

@@ -32,7 +32,7 @@ if TYPE_CHECKING:
 # Per-trial peak device memory of the engine's rollout, measured by `segwalk bench` on one H100
 # (row a, rough terrain, 1 s). Feet-only contact (commit ef49d48): 747 kB at 3 segments and 869 kB
 # at 8, a line through both. With body contact and the derived dimensions: 1,767 kB at 3 segments
-# (docs/bench/partial/h100_3seg_rough_partial_9a0ec24.json), 2.37 times as much; 8 segments was
+# (docs/bench/h100_3seg_rough_9a0ec24.json), 2.37 times as much; 8 segments was
 # not measured, so the line is scaled by that factor (more contacts per segment in both terms).
 # Less their 25-sample observation record.
 STATE_BYTES_BASE = 1_595_000.0  # B per trial

@@ -5,9 +5,11 @@ Everything is computed from counts (O(number of segment counts), whatever the nu
 Time comes from the recorded benchmarks, ``docs/bench/*.json`` (written by ``segwalk bench``;
 ``$SEGWALK_BENCH_DIR`` points elsewhere): the engine row (a) of the device kind asked for, at
 the robot length nearest the sweep's (log-log interpolation between two lengths, flagged when
-extrapolated) and at the largest benchmarked batch not above the chunk size. A chunk smaller
-than every benchmarked batch is assumed to run proportionally slower (pessimistic on GPUs,
-where small batches are latency-bound). Compile time is added once per compiled simulator (per
+extrapolated), at the chunk size: the time of one batched step is interpolated linearly between
+benchmarked batches and extended below the smallest along the line through the two smallest
+(``_step_time``); a length benchmarked at one batch only borrows the batch dependence of the
+nearest length benchmarked at more, and with no such length a smaller chunk is assumed to take
+as long per step as the benchmarked batch (an upper bound on time). Compile time is added once per compiled simulator (per
 segment count when its trial lengths share a time block, else per segment count and length).
 
 Disk sizes are per-file constants measured on a results directory of this version (3-segment
@@ -24,7 +26,7 @@ import math
 import os
 from pathlib import Path
 
-from segwalk_mjx.sweep.chunk_plan import record_bytes
+from segwalk_mjx.sweep.chunk_plan import bytes_per_trial, record_bytes
 
 TABLE_FILE_BYTES, TABLE_ROW_BYTES = 26_000, 315
 SERIES_FILE_BYTES, SERIES_SEGMENT_SAMPLE_BYTES, SERIES_SAMPLE_BYTES = 8_500, 65, 13
@@ -177,40 +179,85 @@ class TimeEstimate:
     bytes_per_chunk: float | None
 
 
+def _step_time_curve(rows: list[EngineRate]) -> list[tuple[int, float]]:
+    """(batch, seconds per batched physics step) of ``rows``, one point per batch (duplicates of a
+    batch averaged), sorted by batch."""
+    by_batch: dict[int, list[float]] = {}
+    for r in rows:
+        by_batch.setdefault(r.batch, []).append(r.batch / r.steps_per_s)
+    return sorted((b, sum(t) / len(t)) for b, t in by_batch.items())
+
+
+def _step_time(curve: list[tuple[int, float]], batch: int) -> tuple[float, str]:
+    """(seconds per batched step at ``batch``, how it was derived) from a curve of at least one point.
+
+    A GPU's step time is nearly affine in the batch (a latency floor plus a cost per trial), so
+    between two benchmarked batches it is interpolated linearly, and below the smallest it follows
+    the line through the two smallest, never below perfect scaling. Above the largest the rate is
+    held. With one point a smaller batch is assumed to take as long (an upper bound on time)."""
+    (b_min, t_min), (b_max, t_max) = curve[0], curve[-1]
+    if batch >= b_max:
+        return t_max * batch / b_max, ""
+    if len(curve) == 1:
+        return t_min, f"scaled down from batch {b_min}: an upper bound on time"
+    if batch < b_min:
+        (b1, t1), (b2, t2) = curve[0], curve[1]
+        line = t1 + (batch - b1) * (t2 - t1) / (b2 - b1)
+        return max(line, t_min * batch / b_min), f"extrapolated below batch {b_min}"
+    exact = dict(curve)
+    if batch in exact:
+        return exact[batch], ""
+    for (b1, t1), (b2, t2) in zip(curve, curve[1:]):
+        if b1 < batch < b2:
+            return t1 + (batch - b1) * (t2 - t1) / (b2 - b1), f"interpolated between batches {b1} and {b2}"
+    raise AssertionError("unreachable: batch within the curve")
+
+
 def _rate_for(rates: list[EngineRate], n: int, batch: int) -> tuple[float, EngineRate, str]:
     """(env-steps/s, the row it came from, how it was derived) for ``n`` segments at ``batch``."""
-    by_n: dict[int, EngineRate] = {}
-    for r in rates:
-        best = by_n.get(r.n_segments)
-        # Prefer the largest batch not above the chunk size, else the smallest batch.
-        key = (r.batch <= batch, r.batch if r.batch <= batch else -r.batch)
-        if best is None or key > (best.batch <= batch, best.batch if best.batch <= batch else -best.batch):
-            by_n[r.n_segments] = r
+    curves = {m: _step_time_curve([r for r in rates if r.n_segments == m]) for m in {r.n_segments for r in rates}}
+    shaped = sorted(m for m, c in curves.items() if len(c) > 1)
 
-    def at_batch(r: EngineRate) -> float:
-        return r.steps_per_s * (batch / r.batch if batch < r.batch else 1.0)
+    def at_batch(m: int) -> tuple[float, str]:
+        curve = curves[m]
+        if len(curve) == 1 and shaped:
+            # One batch for this length: take the batch dependence of the nearest length with more.
+            other = min(shaped, key=lambda k: (abs(k - m), k))
+            b0, t0 = curve[0]
+            if batch < b0:
+                ratio = _step_time(curves[other], batch)[0] / _step_time(curves[other], b0)[0]
+                return batch / (t0 * ratio), f"batch curve of the {other}-segment rows below batch {b0}"
+        t, how = _step_time(curve, batch)
+        return batch / t, how
+
+    def row_of(m: int) -> EngineRate:
+        # The row reported as the source: the largest batch not above the chunk size, else the smallest.
+        mine = [r for r in rates if r.n_segments == m]
+        return max(mine, key=lambda r: (r.batch <= batch, r.batch if r.batch <= batch else -r.batch))
 
     notes = []
-    ns = sorted(by_n)
-    if n in by_n:
-        row = by_n[n]
-        rate = at_batch(row)
+    ns = sorted(curves)
+    if n in curves:
+        rate, how = at_batch(n)
+        row = row_of(n)
     elif len(ns) == 1:
-        row = by_n[ns[0]]
-        rate = at_batch(row) * ns[0] / n  # cost per step taken proportional to length
+        rate, how = at_batch(ns[0])
+        rate *= ns[0] / n  # cost per step taken proportional to length
+        row = row_of(ns[0])
         notes.append(f"scaled from {ns[0]} segments")
     else:
         lo = max([m for m in ns if m < n], default=ns[0])
         hi = min([m for m in ns if m > n], default=ns[-1])
         if lo == hi:
             lo, hi = (ns[0], ns[1]) if n < ns[0] else (ns[-2], ns[-1])
-        a, b = by_n[lo], by_n[hi]
-        slope = math.log(at_batch(b) / at_batch(a)) / math.log(hi / lo)
-        row = a if abs(n - lo) <= abs(n - hi) else b
-        rate = at_batch(a) * (n / lo) ** slope
+        (rate_lo, how_lo), (rate_hi, how_hi) = at_batch(lo), at_batch(hi)
+        slope = math.log(rate_hi / rate_lo) / math.log(hi / lo)
+        nearer = lo if abs(n - lo) <= abs(n - hi) else hi
+        row, how = row_of(nearer), how_lo if nearer == lo else how_hi
+        rate = rate_lo * (n / lo) ** slope
         notes.append(f"{'interpolated' if lo < n < hi else 'extrapolated'} from {lo} and {hi} segments")
-    if batch < row.batch:
-        notes.append(f"scaled down from batch {row.batch}: an upper bound on time")
+    if how:
+        notes.append(how)
     return rate, row, ", ".join(notes)
 
 
@@ -237,12 +284,17 @@ def time_estimates(sweep, cost: Cost, platform: str | None = None, rates=None) -
             if part not in parts:  # one per robot length, not per trial length
                 parts.append(part)
             sources.append(row.source)
-            per_env = [r.bytes_per_env for r in rates if r.bytes_per_env and r.n_segments == row.n_segments]
+            per_env = [r.bytes_per_env for r in rates if r.bytes_per_env and r.n_segments == g.n_segments]
             if per_env:
                 # The benchmark's per-env peak holds its own observation record; add the rest.
                 extra = g.samples_per_trial * max(0.0, 1.0 - row.seconds / g.duration_s)
                 b = cost.chunk_size * (per_env[0] + record_bytes(g.n_segments, extra))
-                bytes_per_chunk = max(bytes_per_chunk or 0.0, b)
+            elif any(r.bytes_per_env for r in rates):
+                # No measured peak at this length: the chunk planner's model of it.
+                b = cost.chunk_size * bytes_per_trial(g.n_segments, g.samples_per_trial)[0]
+            else:
+                continue
+            bytes_per_chunk = max(bytes_per_chunk or 0.0, b)
         device = mine[0].device + (f", {mine[0].host_cpus} cores" if plat == "cpu" and mine[0].host_cpus else "")
         detail = "; ".join(parts) + "; " + ", ".join(sorted(set(sources)))
         out.append(TimeEstimate(plat, device, total + compile_s, compile_s, detail, bytes_per_chunk))
