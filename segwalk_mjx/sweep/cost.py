@@ -9,8 +9,9 @@ extrapolated), at the chunk size: the time of one batched step is interpolated l
 benchmarked batches and extended below the smallest along the line through the two smallest
 (``_step_time``); a length benchmarked at one batch only borrows the batch dependence of the
 nearest length benchmarked at more, and with no such length a smaller chunk is assumed to take
-as long per step as the benchmarked batch (an upper bound on time). Compile time is added once per compiled simulator (per
-segment count when its trial lengths share a time block, else per segment count and length).
+as long per step as the benchmarked batch (an upper bound on time). Compile time is added once
+per compiled simulator (per segment count when its trial lengths share a time block, else per
+segment count and length).
 
 Disk sizes are per-file constants measured on a results directory of this version (3-segment
 robot): a chunk table is ~26 kB of schema plus ~315 B per trial; a kept time series is
@@ -207,7 +208,7 @@ def _step_time(curve: list[tuple[int, float]], batch: int) -> tuple[float, str]:
     exact = dict(curve)
     if batch in exact:
         return exact[batch], ""
-    for (b1, t1), (b2, t2) in zip(curve, curve[1:]):
+    for (b1, t1), (b2, t2) in zip(curve[:-1], curve[1:], strict=True):
         if b1 < batch < b2:
             return t1 + (batch - b1) * (t2 - t1) / (b2 - b1), f"interpolated between batches {b1} and {b2}"
     raise AssertionError("unreachable: batch within the curve")
