@@ -20,6 +20,7 @@ robot): a chunk table is ~26 kB of schema plus ~315 B per trial; a kept time ser
 
 from __future__ import annotations
 
+import bisect
 import dataclasses
 import glob
 import json
@@ -189,6 +190,12 @@ def _step_time_curve(rows: list[EngineRate]) -> list[tuple[int, float]]:
     return sorted((b, sum(t) / len(t)) for b, t in by_batch.items())
 
 
+def _on_line(p1: tuple[int, float], p2: tuple[int, float], batch: int) -> float:
+    """Step time at ``batch`` on the line through the curve points ``p1`` and ``p2``."""
+    (b1, t1), (b2, t2) = p1, p2
+    return t1 + (batch - b1) * (t2 - t1) / (b2 - b1)
+
+
 def _step_time(curve: list[tuple[int, float]], batch: int) -> tuple[float, str]:
     """(seconds per batched step at ``batch``, how it was derived) from a curve of at least one point.
 
@@ -202,16 +209,11 @@ def _step_time(curve: list[tuple[int, float]], batch: int) -> tuple[float, str]:
     if len(curve) == 1:
         return t_min, f"scaled down from batch {b_min}: an upper bound on time"
     if batch < b_min:
-        (b1, t1), (b2, t2) = curve[0], curve[1]
-        line = t1 + (batch - b1) * (t2 - t1) / (b2 - b1)
-        return max(line, t_min * batch / b_min), f"extrapolated below batch {b_min}"
-    exact = dict(curve)
-    if batch in exact:
-        return exact[batch], ""
-    for (b1, t1), (b2, t2) in zip(curve[:-1], curve[1:], strict=True):
-        if b1 < batch < b2:
-            return t1 + (batch - b1) * (t2 - t1) / (b2 - b1), f"interpolated between batches {b1} and {b2}"
-    raise AssertionError("unreachable: batch within the curve")
+        return max(_on_line(curve[0], curve[1], batch), t_min * batch / b_min), f"extrapolated below batch {b_min}"
+    i = bisect.bisect_left([b for b, _ in curve], batch)  # curve[i - 1] < batch <= curve[i]
+    if curve[i][0] == batch:
+        return curve[i][1], ""
+    return _on_line(curve[i - 1], curve[i], batch), f"interpolated between batches {curve[i - 1][0]} and {curve[i][0]}"
 
 
 def _rate_for(rates: list[EngineRate], n: int, batch: int) -> tuple[float, EngineRate, str]:
@@ -360,7 +362,7 @@ def report(sweep, platform: str | None = None, rates=None) -> tuple[list[str], l
     if chunk_bytes:
         lines.append(
             f"  memory: ~{fmt_bytes(max(chunk_bytes))} per chunk of {cost.chunk_size} (from the per-trial peak "
-            "measured on the GPU)"
+            "measured on the GPU; the chunk planner's model for a length without one)"
         )
     if estimates and all(e.seconds > WARN_SECONDS for e in estimates):
         fastest = min(estimates, key=lambda e: e.seconds)
