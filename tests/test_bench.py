@@ -26,8 +26,11 @@ def test_bench_record_is_complete_and_consistent(tmp_path, capsys):
         if out.exists():
             partial_saves.append(json.loads(out.read_text()))
 
-    settings = BenchSettings(segments=(2,), terrains=("flat",), batches=(4,), seconds=0.12, repeats=1, skip_cpu=True)
-    run_bench(settings, str(out), log=log)
+    settings = BenchSettings(
+        segments=(2,), terrains=("flat",), batches=(4,), seconds=0.12, repeats=1,
+        skip_cpu=True, skip_bare=True, skip_feet_only=True,
+    )  # fmt: skip
+    assert [r["row"] for r in run_bench(settings, str(out), log=log)["rows"]] == ["a_engine"]  # the skips hold
     # A run cut off part way (a device's time limit) still names the card and the commit.
     assert partial_saves and all(p["partial"] and p["device"] and p["git_commit"] for p in partial_saves)
     assert all("env_steps_per_s" in r for p in partial_saves for r in p["rows"])
@@ -87,7 +90,14 @@ def test_end_to_end_row_times_a_real_sweep(tmp_path):
 
     path = tmp_path / "e2e.toml"
     path.write_text(TINY_SWEEP)
-    row = bench_end_to_end(path)
+    kept = tmp_path / "kept"
+    row = bench_end_to_end(path, out_dir=kept)
+    # The results stay for `segwalk compare`; a second run into them is refused (it would time a resume).
+    assert (kept / "trials.parquet").exists() and row["results_dir"] == str(kept)
+    with pytest.raises(FileExistsError, match="exists"):
+        bench_end_to_end(path, out_dir=kept)
+    with pytest.raises(FileExistsError, match="end-to-end-out"):  # before any row of the bench runs
+        run_bench(BenchSettings(segments=(2,), end_to_end=str(path), end_to_end_out=str(kept)), None, log=print)
     assert row["row"] == "e_end_to_end" and row["results_complete"] and row["diverged"] == 0
     assert row["trials"] == 6 and row["env_steps"] == 6 * 500  # 2 cases x 3 trials x 1 s at 2 ms
     assert row["padded_env_steps"] == 2 * 4 * 500  # one chunk of 4 per case (3 real + 1 padding)
@@ -97,3 +107,6 @@ def test_end_to_end_row_times_a_real_sweep(tmp_path):
     kernel = [{"row": "a_engine", "n_segments": 2, "batch": 4, "steps_per_s": 1000.0}]
     assert kernel_share(row, kernel) == pytest.approx(3.0 / row["wall_s"])
     assert kernel_share(row, [{**kernel[0], "batch": 8}]) is None  # no row (a) at its batch
+    solver = {"iterations": row["physics"]["iterations"], "contact_cap": row["physics"]["contact_cap"]}
+    assert kernel_share(row, kernel, solver) == pytest.approx(3.0 / row["wall_s"])
+    assert kernel_share(row, kernel, {**solver, "iterations": 2}) is None  # rows (a) of another solver

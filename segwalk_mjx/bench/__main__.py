@@ -22,9 +22,12 @@ def add_arguments(p: argparse.ArgumentParser):
     p.add_argument("--contact-cap", type=int, metavar="N", help="physics.contact_cap of the models (0: none)")
     p.add_argument("--jacobian", help="physics.jacobian of the models: auto (MuJoCo's rule), dense or sparse")
     p.add_argument("--skip-cpu", action="store_true", help="skip rows (c), (d)")
+    p.add_argument("--skip-bare", action="store_true", help="skip rows (b)")
+    p.add_argument("--skip-feet-only", action="store_true", help="skip the feet-only engine row")
     p.add_argument("--compile-cache", action="store_true", help="also time cold vs warm-cache compiles")
     p.add_argument("--end-to-end", metavar="SWEEP", help="also row (e): run this sweep file end to end")
     p.add_argument("--end-to-end-trials", type=int, metavar="N", help="trials per case for row (e)")
+    p.add_argument("--end-to-end-out", metavar="DIR", help="keep row (e)'s results in DIR (must not exist)")
     p.add_argument("--out", default="bench_record.json", help="JSON record path")
 
 
@@ -46,9 +49,12 @@ def settings_from(args) -> BenchSettings:
         if v is not None:
             kw[name] = tuple(v) if isinstance(v, list) else v
     kw["skip_cpu"] = args.skip_cpu
+    kw["skip_bare"] = args.skip_bare
+    kw["skip_feet_only"] = args.skip_feet_only
     kw["compile_cache"] = args.compile_cache
     kw["end_to_end"] = args.end_to_end
     kw["end_to_end_trials"] = args.end_to_end_trials
+    kw["end_to_end_out"] = args.end_to_end_out
     return BenchSettings(**kw)
 
 

@@ -7,7 +7,10 @@ Rows (env-steps/s = trials x physics steps / wall second; sim s per wall s = tha
   (d) the paper's way: CPU MuJoCo stepped from Python with the reference FSM, one process per core;
   (c) and (d) run the first trials of (a) and (b): the same initial states and per-trial terrains
   (``engine_trials``), so the rows differ in the stepping only;
-  (e) with ``--end-to-end SWEEP``: that sweep end to end through ``segwalk run``'s code (end_to_end.py).
+  (e) with ``--end-to-end SWEEP``: that sweep end to end through ``segwalk run``'s code (end_to_end.py),
+  its results kept with ``--end-to-end-out DIR`` (for ``segwalk compare``).
+``--skip-bare``, ``--skip-feet-only`` and ``--skip-cpu`` leave rows out (a solver lever's rows need
+only (a)).
 Every row also reports whether any trial diverged (a diverging configuration is flagged, never
 reported as fast). Timings are medians of ``repeats`` runs after a warm-up call; the warm-up
 call's extra time is the compile time.
@@ -45,9 +48,12 @@ class BenchSettings:
     jacobian: str = "auto"  # physics.jacobian of every row's model: auto | dense | sparse
     obs_every: int = 20
     skip_cpu: bool = False
+    skip_bare: bool = False  # skip rows (b) (a lever's rows compare engines, not the ceiling)
+    skip_feet_only: bool = False  # skip the feet-only engine row at the largest batch
     compile_cache: bool = False  # also time cold vs warm persistent-cache compiles (2 subprocesses)
     end_to_end: str | None = None  # sweep file for row (e), run as `segwalk run` runs it
     end_to_end_trials: int | None = None  # trials per case of that sweep (None: the file's)
+    end_to_end_out: str | None = None  # keep row (e)'s results here (None: a temporary directory)
 
 
 def robot_config(s: BenchSettings, n_segments: int) -> RobotConfig:
@@ -139,12 +145,27 @@ def bench_bare_mjx(robot: RobotConfig, terrain: str, batch: int, s: BenchSetting
         d, _ = jax.lax.scan(step, d, jnp.arange(n_steps))
         return d
 
+    # On CPU the batch runs in the engine's sub-batches (sim.batch_block, the last one padded by
+    # repeating its last trial): one program over the whole batch hangs XLA:CPU's thread pool
+    # in its batched Cholesky once batch x nv^3 is large (sim.rollout.auto_batch_block; 2 of 4
+    # runs at 3 segments and batch 32 never finished on the 2-core VM).
+    block = sim.batch_block or batch
+    blocks = np.minimum(np.arange(-(-batch // block) * block), batch - 1).reshape(-1, block)
+    whole = (per_trial, qpos_ctrl0, st0.data)
+    inputs = (
+        [whole] if len(blocks) == 1 and block == batch else [jax.tree.map(lambda x, i=i: x[i], whole) for i in blocks]
+    )
+
+    def run_all():
+        outs = [run(*args) for args in inputs]
+        jax.block_until_ready([o.qpos for o in outs])
+        return jnp.concatenate([o.qpos for o in outs])[:batch]
+
     t0 = time.perf_counter()
-    d = run(per_trial, qpos_ctrl0, st0.data)
-    jax.block_until_ready(d.qpos)
+    qpos = run_all()
     first = time.perf_counter() - t0
-    med = _median_time(lambda: jax.block_until_ready(run(per_trial, qpos_ctrl0, st0.data).qpos), s.repeats)
-    bad = int((~jnp.isfinite(d.qpos).all(axis=1)).sum())
+    med = _median_time(run_all, s.repeats)
+    bad = int((~jnp.isfinite(qpos).all(axis=1)).sum())
     return dict(
         row="b_bare_mjx_step",
         batch=batch,
@@ -342,6 +363,12 @@ def run_bench(s: BenchSettings, out_path: str | None = None, log=print) -> dict:
 
     from segwalk_mjx.sweep.runtime import git_info
 
+    if s.end_to_end:  # a bad sweep file or an existing results directory fails before any row runs
+        from segwalk_mjx.sweep.config import load_sweep
+
+        load_sweep(s.end_to_end, trials=s.end_to_end_trials)
+        if s.end_to_end_out and os.path.exists(s.end_to_end_out):
+            raise FileExistsError(f"--end-to-end-out {s.end_to_end_out} exists: row (e) times a whole run")
     rows = []
     dev = jax.devices()[0]
     git = git_info()
@@ -370,18 +397,19 @@ def run_bench(s: BenchSettings, out_path: str | None = None, log=print) -> dict:
         for terrain in s.terrains:
             case = dict(n_segments=n, terrain=terrain)
             for b in s.batches:
-                for fn in (bench_engine, bench_bare_mjx):
+                for fn in (bench_engine,) + (() if s.skip_bare else (bench_bare_mjx,)):
                     r = {**case, **fn(robot, terrain, b, s)}
                     rows.append(r)
                     log(_fmt(r))
                     save()
             # The price of body contact: the same engine with only the feet colliding (target: the
             # full model at most 25% slower, issue 11), at the largest batch.
-            feet_only = dataclasses.replace(robot, body_contact=False)
-            r = {**case, **bench_engine(feet_only, terrain, max(s.batches), s), "row": "a_engine_feet_only"}
-            rows.append(r)
-            log(_fmt(r))
-            save()
+            if not s.skip_feet_only:
+                feet_only = dataclasses.replace(robot, body_contact=False)
+                r = {**case, **bench_engine(feet_only, terrain, max(s.batches), s), "row": "a_engine_feet_only"}
+                rows.append(r)
+                log(_fmt(r))
+                save()
             if not s.skip_cpu:
                 # One set of engine trials for both CPU rows (one initial-state compile).
                 trials = engine_trials(robot, terrain, max(cpu_rollout_batch(), cpu_reference_batch(s)), s.cpu_seconds)
@@ -393,8 +421,9 @@ def run_bench(s: BenchSettings, out_path: str | None = None, log=print) -> dict:
     if s.end_to_end:
         from segwalk_mjx.bench.end_to_end import bench_end_to_end, kernel_share
 
-        r = bench_end_to_end(s.end_to_end, s.end_to_end_trials)
-        r["kernel_share"] = kernel_share(r, rows)
+        r = bench_end_to_end(s.end_to_end, s.end_to_end_trials, out_dir=s.end_to_end_out)
+        solver = ("iterations", "ls_iterations", "contact_cap", "jacobian")
+        r["kernel_share"] = kernel_share(r, rows, {k: getattr(s, k) for k in solver})
         rows.append(r)
         log(
             _fmt(r)

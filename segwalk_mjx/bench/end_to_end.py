@@ -9,6 +9,7 @@ the kernel; the throughput target is at least 0.85).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import tempfile
 import time
@@ -17,8 +18,10 @@ from pathlib import Path
 ROW = "e_end_to_end"
 
 
-def bench_end_to_end(sweep_path, trials: int | None = None, runtime=None) -> dict:
-    """Run ``sweep_path`` (``trials`` per case if given) into a temporary directory; one row."""
+def bench_end_to_end(sweep_path, trials: int | None = None, runtime=None, out_dir=None) -> dict:
+    """Run ``sweep_path`` (``trials`` per case if given) into ``out_dir`` (kept, for ``segwalk
+    compare``; it must not exist yet, so the row times one whole run, never a resume) or, when
+    None, a temporary directory; one row."""
     import numpy as np
     import pandas as pd
 
@@ -28,8 +31,10 @@ def bench_end_to_end(sweep_path, trials: int | None = None, runtime=None) -> dic
 
     sweep = load_sweep(sweep_path, trials=trials)
     cost = estimate(sweep)
+    if out_dir is not None and Path(out_dir).exists():
+        raise FileExistsError(f"--end-to-end-out {out_dir} exists: row (e) times a whole run, not a resume")
     with tempfile.TemporaryDirectory() as tmp:
-        out = Path(tmp) / "run"
+        out = Path(out_dir) if out_dir is not None else Path(tmp) / "run"
         t0 = time.perf_counter()
         run_sweep(sweep, out, runtime=runtime, progress=False, log=lambda msg: None)
         wall = time.perf_counter() - t0
@@ -50,12 +55,17 @@ def bench_end_to_end(sweep_path, trials: int | None = None, runtime=None) -> dic
         groups=[dict(n_segments=g.n_segments, trials=g.trials, steps_per_trial=g.steps_per_trial) for g in cost.groups],
         diverged=int(np.sum(table["diverged"])),
         results_complete=manifest.get("status") == "complete",
+        physics=dataclasses.asdict(sweep.physics),
+        results_dir=str(out_dir) if out_dir is not None else None,
     )
 
 
-def kernel_share(row: dict, rows: list[dict]) -> float | None:
+def kernel_share(row: dict, rows: list[dict], kernel_physics: dict | None = None) -> float | None:
     """Kernel time for ``row``'s steps (rows (a) at its batch, per robot length) over its wall
-    time; None when a robot length of the sweep has no row (a) at that batch."""
+    time; None when a robot length of the sweep has no row (a) at that batch, or when the rows (a)
+    ran other solver settings (``kernel_physics``: the bench's) than the sweep."""
+    if kernel_physics is not None and any(row["physics"].get(k) != v for k, v in kernel_physics.items()):
+        return None
     seconds = 0.0
     for g in row["groups"]:
         kernel = [r for r in rows if r["row"] == "a_engine" and r["n_segments"] == g["n_segments"]]
