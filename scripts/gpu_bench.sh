@@ -8,7 +8,8 @@ limit=${1:?seconds}
 export XLA_FLAGS=--xla_gpu_triton_gemm_any=true
 # What travels to the device is at most 64 MiB: this repository (~29 MiB) and .whl. The wheels of
 # ../shared/tools/device-wheels are ~36 MiB, so leave pyopengl's (3 MB; rendering only) out of
-# .whl; MUJOCO_GL=disable keeps mujoco from looking for it.
+# .whl; MUJOCO_GL=disable keeps mujoco from looking for it. Once the repository passed 32 MiB that
+# was not enough: scripts/slim_wheels.py drops mujoco-mjx's test data (6.5 MB) from its wheel.
 export MUJOCO_GL=disable
 end=$((SECONDS + limit))
 log=$OUT/bench_log.txt
