@@ -27,6 +27,7 @@ nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee -a "$log"
 bench gpu_3seg 300 --segments 3 --terrains rough --batches 1000 8192 --seconds 1 --cpu-seconds 1
 bench gpu_3seg_it2 70 --segments 3 --terrains rough --batches 8192 --seconds 1 --skip-cpu --skip-bare --skip-feet-only --iterations 2 --ls-iterations 4
 bench gpu_8seg 100 --segments 8 --terrains rough --batches 4096 --seconds 1 --skip-cpu --skip-bare --skip-feet-only
+bench gpu_8seg_it3 100 --segments 8 --terrains rough --batches 4096 --seconds 1 --skip-cpu --skip-bare --skip-feet-only --iterations 3 --ls-iterations 4
 bench gpu_8seg_cap32 100 --segments 8 --terrains rough --batches 4096 --seconds 1 --skip-cpu --skip-bare --skip-feet-only --contact-cap 32
 bench gpu_8seg_dense 100 --segments 8 --terrains rough --batches 4096 --seconds 1 --skip-cpu --skip-bare --skip-feet-only --jacobian dense
 tail -60 "$log"
