@@ -32,7 +32,7 @@ experiment() {  # NAME NEEDED_SECONDS ARGS... of scripts/solver_experiments.py, 
 }
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee -a "$log"
 # Batch 1000 is the chunk size of the shipped sweeps (row (e)'s kernel share needs rows (a) there).
-bench gpu_3seg 300 --segments 3 --terrains rough --batches 1000 8192 --seconds 1 --cpu-seconds 1
+bench gpu_3seg 220 --segments 3 --terrains rough --batches 1000 8192 --seconds 1 --cpu-seconds 1 --skip-bare
 bench gpu_3seg_it2 70 --segments 3 --terrains rough --batches 8192 --seconds 1 --skip-cpu --skip-bare --skip-feet-only --iterations 2 --ls-iterations 4
 bench gpu_8seg 100 --segments 8 --terrains rough --batches 4096 --seconds 1 --skip-cpu --skip-bare --skip-feet-only
 bench gpu_8seg_it3 100 --segments 8 --terrains rough --batches 4096 --seconds 1 --skip-cpu --skip-bare --skip-feet-only --iterations 3 --ls-iterations 4
