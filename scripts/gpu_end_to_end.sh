@@ -3,6 +3,7 @@
 # its results kept in runs/<sweep stem>_e2e and packed into $OUT (pieces under 15 MB, also once a
 # minute meanwhile, so a call cut off still brings back its finished chunks; `segwalk resume`
 # completes them, but then the row is lost: it times one whole run). Record: $OUT/<stem>_e2e.json.
+# `segwalk report` runs on the host afterwards (device time is scarce).
 # Usage on the device: scripts/gpu_end_to_end.sh SECONDS SWEEP.toml BENCH_ARGS...
 #   BENCH_ARGS: rows (a) at the sweep's chunk size and solver, e.g. --segments 3 --terrains rough
 #   --batches 1000 --seconds 1 --skip-cpu --skip-bare --skip-feet-only --iterations 2 --ls-iterations 4
@@ -26,6 +27,5 @@ timeout -s INT "$limit" python3 -m segwalk_mjx.cli bench "$@" --end-to-end "$swe
   --out "$OUT/${stem}_e2e.json" 2>&1 | grep -v "import warp\|import mujoco_warp" | tee "$OUT/${stem}_e2e_log.txt"
 echo "exit ${PIPESTATUS[0]}"
 kill "$packer" 2>/dev/null; wait "$packer" 2>/dev/null
-[ -f "$dir/trials.parquet" ] && python3 -m segwalk_mjx.cli report "$dir" 2>&1 | tail -2
 pack
 ls -la "$OUT"
