@@ -3,6 +3,8 @@
 # in all: each record goes to $OUT/<name>.json (its log to $OUT/bench_log.txt); a bench that
 # would not finish in the time left is skipped, not cut off half way.
 # Usage on the device: scripts/gpu_bench.sh SECONDS
+# Prefix it with SEGWALK_SOURCE_COMMIT=<the host's `git rev-parse HEAD`>: the device's copy carries the
+# landed main's .git, so records would name that commit (sweep/runtime.py git_info).
 set -uo pipefail
 limit=${1:?seconds}
 export XLA_FLAGS=--xla_gpu_triton_gemm_any=true

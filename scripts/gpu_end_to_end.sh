@@ -5,6 +5,8 @@
 # completes them, but then the row is lost: it times one whole run). Record: $OUT/<stem>_e2e.json.
 # `segwalk report` runs on the host afterwards (device time is scarce).
 # Usage on the device: scripts/gpu_end_to_end.sh SECONDS SWEEP.toml BENCH_ARGS...
+# Prefix it with SEGWALK_SOURCE_COMMIT=<the host's `git rev-parse HEAD`>: the device's copy carries the
+# landed main's .git, so records would name that commit (sweep/runtime.py git_info).
 #   BENCH_ARGS: rows (a) at the sweep's chunk size and solver, e.g. --segments 3 --terrains rough
 #   --batches 1000 --seconds 1 --skip-cpu --skip-bare --skip-feet-only --iterations 2 --ls-iterations 4
 set -uo pipefail

@@ -4,6 +4,8 @@
 # time left, the benchmarks of scripts/gpu_bench.sh (records in $OUT).
 # Usage on the device: scripts/gpu_session.sh SECONDS   (carry runs/paper_gpu to resume it, and
 # runs/jax_cache, the compilation cache scripts/gpu_sweeps.sh packs with it, to skip compiles)
+# Prefix it with SEGWALK_SOURCE_COMMIT=<the host's `git rev-parse HEAD`>: the device's copy carries the
+# landed main's .git, so records would name that commit (sweep/runtime.py git_info).
 set -uo pipefail
 limit=${1:?seconds}
 end=$((SECONDS + limit))

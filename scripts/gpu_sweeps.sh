@@ -2,6 +2,8 @@
 # Run (or resume) several sweeps on the GPU host one after another within $1 seconds in all, then
 # pack every results directory into $OUT in pieces under 15 MB (also once a minute meanwhile).
 # Usage on the device: scripts/gpu_sweeps.sh SECONDS SWEEP.toml [SWEEP.toml ...]
+# Prefix it with SEGWALK_SOURCE_COMMIT=<the host's `git rev-parse HEAD`>: the device's copy carries the
+# landed main's .git, so records would name that commit (sweep/runtime.py git_info).
 # Each sweep's directory is runs/<file stem>_gpu.
 set -uo pipefail
 limit=${1:?seconds}; shift

@@ -64,3 +64,16 @@ def test_manifest_says_when_jax_started_before_its_flags_were_set():
 
     if platform.machine().lower() in ("x86_64", "amd64"):
         assert "xla_cpu_max_isa" in before["xla_flags"] and "xla_cpu_max_isa" not in late["xla_flags"]
+
+
+def test_a_copied_tree_names_its_source_commit(monkeypatch):
+    """The GPU host's copy carries another commit's .git: the commit set by the host is recorded,
+    git's own answer kept beside it; without the variable git answers."""
+    from segwalk_mjx.sweep.runtime import git_info
+
+    monkeypatch.delenv("SEGWALK_SOURCE_COMMIT", raising=False)
+    plain = git_info()
+    monkeypatch.setenv("SEGWALK_SOURCE_COMMIT", "c" * 40)
+    named = git_info()
+    assert named["commit"] == "c" * 40 and named["dirty"] is None
+    assert named["checkout_commit"] == plain["commit"] and named["source"] == "SEGWALK_SOURCE_COMMIT"

@@ -260,7 +260,19 @@ def package_versions() -> dict:
 
 
 def git_info() -> dict:
+    """The commit (and whether the tracked tree differs from it) that records name. A copied
+    working tree whose ``.git`` is another commit's (the GPU host gets the landed main's beside
+    this session's files) names the real one in ``SEGWALK_SOURCE_COMMIT``; git's own answer is
+    then kept as ``checkout_commit``."""
     root = Path(__file__).resolve().parents[2]
+    source = os.environ.get("SEGWALK_SOURCE_COMMIT")
+    if source:
+        checkout = _git_checkout(root)["commit"]
+        return {"commit": source, "dirty": None, "checkout_commit": checkout, "source": "SEGWALK_SOURCE_COMMIT"}
+    return _git_checkout(root)
+
+
+def _git_checkout(root: Path) -> dict:
     info = {"commit": None, "dirty": None}
     try:
         info["commit"] = (
