@@ -30,13 +30,11 @@ if TYPE_CHECKING:
     from segwalk_mjx.sweep.config import Sweep
 
 # Per-trial peak device memory of the engine's rollout, measured by `segwalk bench` on one H100
-# (row a, rough terrain, 1 s). Feet-only contact (commit ef49d48): 747 kB at 3 segments and 869 kB
-# at 8, a line through both. With body contact and the derived dimensions: 1,767 kB at 3 segments
-# (docs/bench/h100_3seg_rough_9a0ec24.json), 2.37 times as much; 8 segments was
-# not measured, so the line is scaled by that factor (more contacts per segment in both terms).
-# Less their 25-sample observation record.
-STATE_BYTES_BASE = 1_595_000.0  # B per trial
-STATE_BYTES_PER_SEGMENT = 53_500.0  # B per trial and segment
+# (row a, rough terrain, 1 s), body contact and the derived dimensions: 1,766 kB at 3 segments
+# (batches 1,000 and 8,192) and 1,957 kB at 8 (batch 4,096), docs/bench/h100_{3,8}seg_rough_76594ba.json;
+# a line through both, less their 25-sample observation record.
+STATE_BYTES_BASE = 1_651_000.0  # B per trial
+STATE_BYTES_PER_SEGMENT = 36_600.0  # B per trial and segment
 # Observation record in memory: 65 B per segment and sample (float32 positions, axes, feet,
 # angles; bool contacts; int8 codes), 13 B per sample (ground height, flags).
 OBS_SEGMENT_SAMPLE_BYTES, OBS_SAMPLE_BYTES = 65, 13
