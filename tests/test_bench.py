@@ -28,9 +28,12 @@ def test_bench_record_is_complete_and_consistent(tmp_path, capsys):
 
     settings = BenchSettings(
         segments=(2,), terrains=("flat",), batches=(4,), seconds=0.12, repeats=1,
-        skip_cpu=True, skip_bare=True, skip_feet_only=True,
+        skip_cpu=True, skip_bare=True, skip_feet_only=True, contact_cap=1,
     )  # fmt: skip
-    assert [r["row"] for r in run_bench(settings, str(out), log=log)["rows"]] == ["a_engine"]  # the skips hold
+    capped = run_bench(settings, str(out), log=log)["rows"]
+    assert [r["row"] for r in capped] == ["a_engine"]  # the skips hold
+    # One contact point for a robot standing on several feet: every trial may have lost one.
+    assert capped[0]["contact_cap_hit"] == 4
     # A run cut off part way (a device's time limit) still names the card and the commit.
     assert partial_saves and all(p["partial"] and p["device"] and p["git_commit"] for p in partial_saves)
     assert all("env_steps_per_s" in r for p in partial_saves for r in p["rows"])

@@ -104,6 +104,9 @@ def bench_engine(robot: RobotConfig, terrain: str, batch: int, s: BenchSettings)
         wall_s=med,
         compile_s=max(0.0, first - med),
         diverged=int(out["diverged"].sum()),
+        # With physics.contact_cap: trials where the cap may have dropped a touching contact (a
+        # cap row is only faster physics if this is 0, or the comparison of sweeps says it does not matter).
+        contact_cap_hit=int(out["contact_cap_hit"].sum()) if "contact_cap_hit" in out else None,
         peak_bytes_per_env=(_peak_bytes() or 0) / batch,
     )
 
@@ -481,9 +484,10 @@ def _ratios(record):
 def _fmt(r):
     extra = f" compile {r['compile_s']:.1f}s" if "compile_s" in r else ""
     mem = f" mem/env {r['peak_bytes_per_env'] / 1e3:.0f} kB" if r.get("peak_bytes_per_env") else ""
+    cap = f" cap hit {r['contact_cap_hit']}" if r.get("contact_cap_hit") is not None else ""
     return (
         f"N={r['n_segments']} {r['terrain']:6s} {r['row']:22s} batch {r['batch']:6d} "
-        f"{r['steps_per_s']:12,.0f} steps/s diverged {r['diverged']}{extra}{mem}"
+        f"{r['steps_per_s']:12,.0f} steps/s diverged {r['diverged']}{cap}{extra}{mem}"
     )
 
 
