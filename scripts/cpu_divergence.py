@@ -10,7 +10,8 @@ A trial diverges at the first step with a non-finite state, a joint speed above 
 (SimConfig.max_speed, 100) or one of MuJoCo's bad-acceleration/velocity/position warnings (on
 which CPU MuJoCo resets its data). Prints one JSON summary: diverged count, their first
 divergence steps, the fastest joints, the mean solver iterations per step and, for the trials
-that did not diverge, the mean forward displacement of the segments' centroid (m).
+that did not diverge, the mean forward displacement of the segments' centroid (m); ``--json``
+also keeps each trial's displacement, for paired comparisons of two settings on the same trials.
 """
 
 from __future__ import annotations
@@ -87,7 +88,8 @@ def run(a) -> dict:
     dt = m.opt.timestep
     names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, m.dof_jntid[i]) for i in range(m.nv)]
     bad = [getattr(mujoco.mjtWarning, w) for w in BAD_WARNINGS]
-    diverged, displacement, iterations = [], [], []
+    diverged, iterations = [], []
+    displacement = [None] * len(trials)  # m per trial, None where it diverged
     t0 = time.perf_counter()
     for k, tr in enumerate(trials):
         m.hfield_data[:] = np.asarray(terrain.to_hfield_data(tr["heights"], robot.grid))
@@ -124,7 +126,7 @@ def run(a) -> dict:
                 )
                 break
         else:
-            displacement.append(float(d.xpos[idx.seg_body, 0].mean() - x0))
+            displacement[k] = float(d.xpos[idx.seg_body, 0].mean() - x0)
         iterations.append(solver_iterations / (step + 1))
     return dict(
         settings={k: v for k, v in vars(a).items() if v not in (None, False) and k != "json"},
@@ -132,7 +134,8 @@ def run(a) -> dict:
         diverged=len(diverged),
         first_divergence_steps=[r["step"] for r in diverged],
         diverged_trials=diverged[:8],
-        mean_displacement_m=float(np.mean(displacement)) if displacement else None,
+        mean_displacement_m=float(np.mean(done)) if (done := [x for x in displacement if x is not None]) else None,
+        displacement_m=displacement,
         mean_solver_iterations_per_step=float(np.mean(iterations)),
         wall_s=round(time.perf_counter() - t0, 1),
     )
@@ -159,7 +162,7 @@ def main(argv=None) -> None:
     p.add_argument("--json", help="also write the summary here")
     a = p.parse_args(argv)
     summary = run(a)
-    print(json.dumps(summary))
+    print(json.dumps({k: v for k, v in summary.items() if k != "displacement_m"}))
     if a.json:
         Path(a.json).write_text(json.dumps(summary, indent=1))
 
