@@ -1,6 +1,6 @@
 """Which trials diverge at a given solver setting, and which model change stops it: CPU MuJoCo
 (float64, C) stepping the reference FSM, from the engine's own initial states and terrains
-(``bench.engine_trials``, seed 0), checked every physics step. docs/BENCHMARKS.md ("Why 2 / 4
+(``bench.cpu_rows.engine_trials``, seed 0), checked every physics step. docs/BENCHMARKS.md ("Why 2 / 4
 iterations diverge") quotes its runs.
 
     python scripts/cpu_divergence.py --segments 8 --trials 128 --iterations 2 --ls-iterations 4
@@ -28,8 +28,8 @@ BAD_WARNINGS = ("mjWARN_BADQACC", "mjWARN_BADQVEL", "mjWARN_BADQPOS")
 
 
 def _trials(segments: int, terrain: str, n: int, seconds: float, cache_dir: Path) -> list[dict]:
-    """``bench.engine_trials``, cached: producing them compiles the engine's initial states (~1 min on CPU)."""
-    from segwalk_mjx.bench.bench import engine_trials
+    """``bench.cpu_rows.engine_trials``, cached: producing them compiles the engine's initial states (~1 min on CPU)."""
+    from segwalk_mjx.bench.cpu_rows import engine_trials
     from segwalk_mjx.model.builder import RobotConfig
 
     path = cache_dir / f"trials_{segments}seg_{terrain}_{n}.pkl"
