@@ -42,22 +42,22 @@ def _trials(segments: int, terrain: str, n: int, seconds: float, cache_dir: Path
 
 
 def _model(a):
-    """The robot's MjModel with the command line's changes; model-building constants go through
-    ``dims`` before the build, contact and integrator settings into the compiled model."""
+    """The robot's MjModel with the command line's changes: the hinge armature through
+    ``physics.flex_armature``, the hinge damping through ``dims`` before the build, contact and
+    integrator settings into the compiled model."""
     import mujoco
 
     import segwalk_mjx.model.dims as dims
     from segwalk_mjx.model.builder import PhysicsConfig, RobotConfig, build_model
 
-    if a.flex_armature is not None:
-        dims.FLEX_ARMATURE = a.flex_armature  # kg m^2 (shipped 1e-4)
     if a.flex_damping is not None:
         dims.FLEX_DAMPING = a.flex_damping  # N m s/rad
+    optional = {"timestep": a.timestep, "flex_armature": a.flex_armature}
     physics = PhysicsConfig(
         iterations=a.iterations,
         ls_iterations=a.ls_iterations,
         cone=a.cone,
-        **({"timestep": a.timestep} if a.timestep else {}),
+        **{k: v for k, v in optional.items() if v is not None},
     )
     robot = RobotConfig(a.segments, physics=physics, body_contact=not a.no_body_contact)
     m = build_model(robot)

@@ -24,11 +24,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _set_flex_armature(value: float | None) -> None:
-    if value is not None:
-        import segwalk_mjx.model.dims as dims
-
-        dims.FLEX_ARMATURE = value  # read when a model is built
+def _armature(value: float | None) -> dict:
+    """PhysicsConfig / [physics] keyword for the compliant-hinge armature (none: the shipped one)."""
+    return {} if value is None else {"flex_armature": value}
 
 
 def contact_cap(args) -> None:
@@ -67,8 +65,9 @@ def divergence(args) -> None:
     from segwalk_mjx.sim.rollout import simulate, trial_keys
     from segwalk_mjx.terrain.kinds import TERRAIN_CODES
 
-    _set_flex_armature(args.flex_armature)
-    physics = PhysicsConfig(iterations=args.iterations, ls_iterations=args.ls_iterations)
+    physics = PhysicsConfig(
+        iterations=args.iterations, ls_iterations=args.ls_iterations, **_armature(args.flex_armature)
+    )
     cfg = SimConfig(robot=RobotConfig(n_segments=args.segments, physics=physics), duration=args.seconds)
     model = build_model(cfg.robot)
     b = args.trials
@@ -91,9 +90,10 @@ def quick(args) -> None:
     from segwalk_mjx.sweep.config import sweep_from_dict
     from segwalk_mjx.sweep.engine import run_sweep
 
-    _set_flex_armature(args.flex_armature)
     data = tomllib.loads((ROOT / "sweeps" / "quick.toml").read_text())
-    data["physics"].update(iterations=args.iterations, ls_iterations=args.ls_iterations)
+    data["physics"].update(
+        iterations=args.iterations, ls_iterations=args.ls_iterations, **_armature(args.flex_armature)
+    )
     sweep = sweep_from_dict(data, name_default="quick", source="sweeps/quick.toml")
     res = run_sweep(sweep, args.out, progress=False, log=lambda msg: None)
     print(f"{args.out}: {res['trials']} trials, {res['diverged']} diverged, {res['fell']} fell")
@@ -110,7 +110,7 @@ def main(argv=None) -> None:
         q = sub.add_parser(name)
         q.add_argument("--iterations", type=int, default=4)
         q.add_argument("--ls-iterations", type=int, default=8)
-        q.add_argument("--flex-armature", type=float, help="kg m^2 (shipped: dims.FLEX_ARMATURE = 1e-4)")
+        q.add_argument("--flex-armature", type=float, help="kg m^2 (physics.flex_armature; shipped 1e-4)")
         if name == "divergence":
             q.add_argument("--segments", type=int, default=3)
             q.add_argument("--trials", type=int, default=64)

@@ -241,6 +241,7 @@ def test_wrong_types_are_all_reported():
         ({"physics": {"timestep": 0.1}}, "physics.timestep", "[1e-4, 0.01]"),
         ({"physics": {"solver": "pgs"}}, "physics.solver", "newton"),
         ({"physics": {"friction": -1.0}}, "physics.friction", "[0, 5]"),
+        ({"physics": {"flex_armature": 0.1}}, "physics.flex_armature", "[1e-5, 1e-2] kg m^2"),
         ({"sim": {"obs_every": 5, "control_decimation": 2}}, "sim.obs_every", "multiple"),
         ({"params": {"psi_max": 0.7}}, "params.psi_max", "(0, 0.6]"),
         ({"params": {"delta_phi": {"range": [0.0, 1.5], "n": 3}}}, "params.delta_phi", "[0, 1.0]"),
@@ -423,3 +424,20 @@ def test_validate_names_the_chunk_size_that_pads_least():
     assert "  padding: 25% of the work; chunk_size = 750 would pad 0%" in lines
     exact = sweep_from_dict({"sweep": {"trials": 500, "chunk_size": 500}, "terrain": {"kinds": ["flat", "rough"]}})
     assert not any("padding:" in line for line in report(exact, rates=[])[0])
+
+
+def test_flex_armature_builds_the_hinges_and_its_default_keeps_old_hashes():
+    """physics.flex_armature reaches the compliant hinges of the model (and only them); a sweep
+    that states the shipped value hashes as one from before the key existed (still resumable)."""
+    import mujoco
+
+    from segwalk_mjx.model.builder import build_model
+
+    stiff = make({"physics": {"flex_armature": 1e-3}})
+    model = build_model(stiff.sim_config(3, stiff.duration_s).robot)
+    names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, model.dof_jntid[i]) or "" for i in range(model.nv)]
+    flex = np.array(["_flex" in n for n in names])
+    assert flex.sum() == 3 * 2 * 2  # 3 segments x 2 legs x 2 hinges
+    assert np.allclose(model.dof_armature[flex], 1e-3) and not np.any(np.isclose(model.dof_armature[~flex], 1e-3))
+    shipped = make({"physics": {"flex_armature": 1e-4}})
+    assert shipped.hash == make().hash and stiff.hash != make().hash

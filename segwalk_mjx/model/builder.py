@@ -44,6 +44,10 @@ class PhysicsConfig:
     # trial where the cap may have dropped a touching one is flagged (``contact_cap_hit``).
     # CPU MuJoCo ignores it.
     contact_cap: int = 0
+    # Armature of the compliant leg hinges (kg m^2): their inertia is mostly this, so it sets how
+    # far an unconverged contact solve kicks them (docs/BENCHMARKS.md, "Why 2 / 4 iterations
+    # diverge"). The shipped value is dims.FLEX_ARMATURE; 1e-3 kept 2 / 4 iterations stable.
+    flex_armature: float = dims.FLEX_ARMATURE
 
     def __post_init__(self):
         if not 1e-4 <= self.timestep <= 0.01:
@@ -65,6 +69,8 @@ class PhysicsConfig:
             raise ValueError(f"physics.friction={self.friction} outside [0, 5]")
         if not isinstance(self.contact_cap, int) or not 0 <= self.contact_cap <= 10_000:
             raise ValueError(f"physics.contact_cap={self.contact_cap!r} must be an integer in [0, 10000] (0: no cap)")
+        if not 1e-5 <= self.flex_armature <= 1e-2:
+            raise ValueError(f"physics.flex_armature={self.flex_armature} outside [1e-5, 1e-2] kg m^2")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -161,7 +167,7 @@ def _add_leg(cfg: RobotConfig, hip, seg: int, side: int):
             dims.FLEX_RANGE,
             damping=dims.FLEX_DAMPING,
             stiffness=cfg.leg_stiffness,
-            armature=dims.FLEX_ARMATURE,
+            armature=cfg.physics.flex_armature,
         )
         _box(child, f"{tag}_piece{k}", piece_size, dims.LEG_PIECE_MASS, pos=(0, sgn * lp / 2, 0), rgba=steel)
         parent = child

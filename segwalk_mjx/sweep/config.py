@@ -393,7 +393,7 @@ def _without_later_defaults(resolved: dict) -> dict:
     later = {
         "terrain": {"params": {}},
         "params": {**_physical_defaults(resolved), **shapes},
-        "physics": {"contact_cap": 0},
+        "physics": {"contact_cap": 0, "flex_armature": PhysicsConfig().flex_armature},
     }
     out = dict(resolved)
     for section, defaults in later.items():

@@ -97,6 +97,7 @@ _SCHEMA: dict[str, dict[str, tuple[str, object]]] = {
         "jacobian": ("str", _PHYS_DEFAULTS.jacobian),
         "friction": ("float", _PHYS_DEFAULTS.friction),
         "contact_cap": ("int", _PHYS_DEFAULTS.contact_cap),
+        "flex_armature": ("float", _PHYS_DEFAULTS.flex_armature),
     },
     "sim": {
         "obs_every": ("int", _SIM_DEFAULTS.obs_every),
