@@ -24,24 +24,11 @@ bench() {  # NAME NEEDED_SECONDS ARGS...
     | grep -v "import warp\|import mujoco_warp" >> "$log"
   echo "exit ${PIPESTATUS[0]} after $((SECONDS - (end - left))) s" | tee -a "$log"
 }
-experiment() {  # NAME NEEDED_SECONDS ARGS... of scripts/solver_experiments.py, its output to the log
-  local name=$1 need=$2; shift 2
-  local left=$((end - SECONDS))
-  if [ "$left" -lt "$need" ]; then echo "skipped $name: $left s left, needs ~$need" | tee -a "$log"; return; fi
-  echo "== $name ($left s left)" | tee -a "$log"
-  timeout -s INT "$left" python3 scripts/solver_experiments.py "$@" 2>&1 | grep -v "import warp\|import mujoco_warp" >> "$log"
-  echo "exit ${PIPESTATUS[0]} after $((SECONDS - (end - left))) s" | tee -a "$log"
-}
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee -a "$log"
-# Batch 1000 is the chunk size of the shipped sweeps (row (e)'s kernel share needs rows (a) there).
-bench gpu_3seg 220 --segments 3 --terrains rough --batches 1000 8192 --seconds 1 --cpu-seconds 1 --skip-bare
-bench gpu_3seg_it2 70 --segments 3 --terrains rough --batches 8192 --seconds 1 --skip-cpu --skip-bare --skip-feet-only --iterations 2 --ls-iterations 4
-bench gpu_8seg 100 --segments 8 --terrains rough --batches 4096 --seconds 1 --skip-cpu --skip-bare --skip-feet-only
-bench gpu_8seg_it3 100 --segments 8 --terrains rough --batches 4096 --seconds 1 --skip-cpu --skip-bare --skip-feet-only --iterations 3 --ls-iterations 4
-bench gpu_8seg_cap32 100 --segments 8 --terrains rough --batches 4096 --seconds 1 --skip-cpu --skip-bare --skip-feet-only --contact-cap 32
-# The model change that kept 2 / 4 from diverging on CPU MuJoCo (compliant-hinge armature 1e-3),
-# and the shipped model at 2 / 4 beside it, on the same 4,096 trials.
-experiment div_8seg_it2_arm1e-3 90 divergence --segments 8 --trials 4096 --iterations 2 --ls-iterations 4 --flex-armature 1e-3
-experiment div_8seg_it2 90 divergence --segments 8 --trials 4096 --iterations 2 --ls-iterations 4
-bench gpu_8seg_dense 100 --segments 8 --terrains rough --batches 4096 --seconds 1 --skip-cpu --skip-bare --skip-feet-only --jacobian dense
+# Measured on 2026-12-22 (docs/BENCHMARKS.md, the section at the top): the hexapod with CPU rows,
+# the solver and contact-cap levers. Still to measure: the 8-segment engine at the sweeps' chunk
+# size (validate borrows the 3-segment batch curve for it), and the bare mjx.step ceilings.
+bench gpu_8seg_1000 140 --segments 8 --terrains rough --batches 1000 4096 --seconds 1 --skip-cpu --skip-bare --skip-feet-only
+bench gpu_3seg_bare 150 --segments 3 --terrains rough --batches 8192 --seconds 1 --skip-cpu --skip-feet-only
+bench gpu_8seg_bare 150 --segments 8 --terrains rough --batches 4096 --seconds 1 --skip-cpu --skip-feet-only
 tail -60 "$log"
