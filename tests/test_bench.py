@@ -2,6 +2,7 @@
 recorded step counts and times, ratios that follow from the rows, and the card and commit the
 numbers belong to."""
 
+import dataclasses
 import json
 import re
 import subprocess
@@ -10,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from segwalk_mjx.bench.__main__ import main
-from segwalk_mjx.bench.bench import BenchSettings, run_bench
+from segwalk_mjx.bench.bench import BenchSettings, robot_config, run_bench
 
 pytestmark = pytest.mark.slow
 ROWS = {"a_engine", "a_engine_feet_only", "b_bare_mjx_step", "c_cpu_mujoco_rollout", "d_cpu_reference_fsm"}
@@ -113,3 +114,6 @@ def test_end_to_end_row_times_a_real_sweep(tmp_path):
     solver = {"iterations": row["physics"]["iterations"], "contact_cap": row["physics"]["contact_cap"]}
     assert kernel_share(row, kernel, solver) == pytest.approx(3.0 / row["wall_s"])
     assert kernel_share(row, kernel, {**solver, "iterations": 2}) is None  # rows (a) of another solver
+    shipped = dataclasses.asdict(robot_config(BenchSettings(), 2).physics)  # what run_bench passes
+    assert kernel_share(row, kernel, shipped) == pytest.approx(3.0 / row["wall_s"])
+    assert kernel_share(row, kernel, {**shipped, "flex_armature": 1e-3}) is None

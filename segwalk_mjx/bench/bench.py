@@ -290,8 +290,9 @@ def run_bench(s: BenchSettings, out_path: str | None = None, log=print) -> dict:
         from segwalk_mjx.bench.end_to_end import bench_end_to_end, kernel_share
 
         r = bench_end_to_end(s.end_to_end, s.end_to_end_trials, out_dir=s.end_to_end_out)
-        solver = ("iterations", "ls_iterations", "contact_cap", "jacobian")
-        r["kernel_share"] = kernel_share(r, rows, {k: getattr(s, k) for k in solver})
+        # Rows (a) ran robot_config's physics: a sweep with any other (solver, cap, armature,
+        # timestep, friction) gets no kernel share rather than one against another model.
+        r["kernel_share"] = kernel_share(r, rows, dataclasses.asdict(robot_config(s, 3).physics))
         rows.append(r)
         log(
             _fmt(r)

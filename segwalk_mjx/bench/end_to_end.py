@@ -63,7 +63,7 @@ def bench_end_to_end(sweep_path, trials: int | None = None, runtime=None, out_di
 def kernel_share(row: dict, rows: list[dict], kernel_physics: dict | None = None) -> float | None:
     """Kernel time for ``row``'s steps (rows (a) at its batch, per robot length) over its wall
     time; None when a robot length of the sweep has no row (a) at that batch, or when the rows (a)
-    ran other solver settings (``kernel_physics``: the bench's) than the sweep."""
+    ran other physics settings (``kernel_physics``: the bench's) than the sweep."""
     if kernel_physics is not None and any(row["physics"].get(k) != v for k, v in kernel_physics.items()):
         return None
     seconds = 0.0
