@@ -117,3 +117,14 @@ def test_end_to_end_row_times_a_real_sweep(tmp_path):
     shipped = dataclasses.asdict(robot_config(BenchSettings(), 2).physics)  # what run_bench passes
     assert kernel_share(row, kernel, shipped) == pytest.approx(3.0 / row["wall_s"])
     assert kernel_share(row, kernel, {**shipped, "flex_armature": 1e-3}) is None
+
+
+def test_a_row_below_an_earlier_peak_has_no_memory_figure():
+    """The allocator's peak is the process's: a row that did not raise it reports none, not the
+    earlier row's (the 2026-12-22 feet-only row showed the body-contact row's 1,766 kB)."""
+    from segwalk_mjx.bench.bench import _row_peak
+
+    assert _row_peak(None, 8_000, 4) == 2_000  # the first row
+    assert _row_peak(8_000, 12_000, 4) == 3_000  # a row that set a new peak
+    assert _row_peak(12_000, 12_000, 4) is None  # one that stayed below it
+    assert _row_peak(None, None, 4) is None  # a backend without memory stats (CPU)

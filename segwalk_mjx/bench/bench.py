@@ -90,6 +90,7 @@ def bench_engine(robot: RobotConfig, terrain: str, batch: int, s: BenchSettings)
     keys = trial_keys(0, np.arange(batch))
     codes = np.full(batch, TERRAIN_CODES[terrain])
     params = ControllerParams()
+    peak_before = _peak_bytes()
     t0 = time.perf_counter()
     out = sim.rollout(keys, params, codes)
     first = time.perf_counter() - t0
@@ -106,8 +107,16 @@ def bench_engine(robot: RobotConfig, terrain: str, batch: int, s: BenchSettings)
         # With physics.contact_cap: trials where the cap may have dropped a touching contact (a
         # cap row is only faster physics if this is 0, or the comparison of sweeps says it does not matter).
         contact_cap_hit=int(out["contact_cap_hit"].sum()) if "contact_cap_hit" in out else None,
-        peak_bytes_per_env=(_peak_bytes() or 0) / batch,
+        peak_bytes_per_env=_row_peak(peak_before, _peak_bytes(), batch),
     )
+
+
+def _row_peak(before, after, batch):
+    """Peak device bytes per trial of one row. The allocator keeps one peak for the process, so a
+    row whose peak stays below an earlier row's has no measurement (None), rather than that one."""
+    if not after or (before and after <= before):
+        return None
+    return after / batch
 
 
 def bench_bare_mjx(robot: RobotConfig, terrain: str, batch: int, s: BenchSettings) -> dict:
