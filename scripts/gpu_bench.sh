@@ -26,8 +26,10 @@ bench() {  # NAME NEEDED_SECONDS ARGS...
 }
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee -a "$log"
 # Measured on 2026-12-22 (docs/BENCHMARKS.md, the section at the top): the hexapod with CPU rows,
-# the solver and contact-cap levers. Still to measure: the 8-segment engine at the sweeps' chunk
+# the solver and contact-cap levers. Still to measure: the rate of 2 / 4 iterations with hinge
+# armature 1e-3 on the model as it stands, the 8-segment engine at the sweeps' chunk
 # size (validate borrows the 3-segment batch curve for it), and the bare mjx.step ceilings.
+bench gpu_8seg_arm_it2 90 --segments 8 --terrains rough --batches 4096 --seconds 1 --skip-cpu --skip-bare --skip-feet-only --iterations 2 --ls-iterations 4 --flex-armature 1e-3
 bench gpu_8seg_1000 140 --segments 8 --terrains rough --batches 1000 4096 --seconds 1 --skip-cpu --skip-bare --skip-feet-only
 bench gpu_3seg_bare 150 --segments 3 --terrains rough --batches 8192 --seconds 1 --skip-cpu --skip-feet-only
 bench gpu_8seg_bare 150 --segments 8 --terrains rough --batches 4096 --seconds 1 --skip-cpu --skip-feet-only

@@ -27,3 +27,12 @@ def test_jacobian_setting_reaches_the_model():
     dense = build_model(robot_config(_settings("--jacobian", "dense", "--iterations", "2"), 8))
     assert dense.opt.jacobian == mujoco.mjtJacobian.mjJAC_DENSE and dense.opt.iterations == 2
     assert build_model(robot_config(_settings(), 8)).opt.jacobian == mujoco.mjtJacobian.mjJAC_AUTO
+
+
+def test_flex_armature_setting_reaches_the_hinges_and_is_checked(capsys):
+    model = build_model(robot_config(_settings("--flex-armature", "1e-3"), 3))
+    flex = [i for i in range(model.nv) if "_flex" in (model.joint(model.dof_jntid[i]).name or "")]
+    assert len(flex) == 12 and all(abs(model.dof_armature[i] - 1e-3) < 1e-12 for i in flex)
+    assert _settings().flex_armature is None  # the shipped hinges unless asked
+    assert cli.main(["bench", "--quick", "--flex-armature", "1"]) == 2
+    assert "physics.flex_armature=1.0 outside [1e-5, 1e-2] kg m^2" in capsys.readouterr().err

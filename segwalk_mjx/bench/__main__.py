@@ -21,6 +21,7 @@ def add_arguments(p: argparse.ArgumentParser):
     p.add_argument("--ls-iterations", type=int)
     p.add_argument("--contact-cap", type=int, metavar="N", help="physics.contact_cap of the models (0: none)")
     p.add_argument("--jacobian", help="physics.jacobian of the models: auto (MuJoCo's rule), dense or sparse")
+    p.add_argument("--flex-armature", type=float, metavar="KG_M2", help="physics.flex_armature of the models")
     p.add_argument("--skip-cpu", action="store_true", help="skip rows (c), (d)")
     p.add_argument("--skip-bare", action="store_true", help="skip rows (b)")
     p.add_argument("--skip-feet-only", action="store_true", help="skip the feet-only engine row")
@@ -43,6 +44,7 @@ def settings_from(args) -> BenchSettings:
         "ls_iterations",
         "contact_cap",
         "jacobian",
+        "flex_armature",
     )
     for name in names:
         v = getattr(args, name)

@@ -45,6 +45,7 @@ class BenchSettings:
     ls_iterations: int = 8
     contact_cap: int = 0  # physics.contact_cap of every row's model (0: none)
     jacobian: str = "auto"  # physics.jacobian of every row's model: auto | dense | sparse
+    flex_armature: float | None = None  # physics.flex_armature of every row's model, kg m^2 (None: shipped)
     obs_every: int = 20
     skip_cpu: bool = False
     skip_bare: bool = False  # skip rows (b) (a lever's rows compare engines, not the ceiling)
@@ -57,8 +58,13 @@ class BenchSettings:
 
 def robot_config(s: BenchSettings, n_segments: int) -> RobotConfig:
     """The robot every row of ``n_segments`` is built from, with the settings' solver."""
+    armature = {} if s.flex_armature is None else {"flex_armature": s.flex_armature}
     physics = PhysicsConfig(
-        iterations=s.iterations, ls_iterations=s.ls_iterations, contact_cap=s.contact_cap, jacobian=s.jacobian
+        iterations=s.iterations,
+        ls_iterations=s.ls_iterations,
+        contact_cap=s.contact_cap,
+        jacobian=s.jacobian,
+        **armature,
     )
     return RobotConfig(n_segments, physics=physics)
 
