@@ -56,17 +56,21 @@ class BenchSettings:
     end_to_end_out: str | None = None  # keep row (e)'s results here (None: a temporary directory)
 
 
-def robot_config(s: BenchSettings, n_segments: int) -> RobotConfig:
-    """The robot every row of ``n_segments`` is built from, with the settings' solver."""
+def physics_config(s: BenchSettings) -> PhysicsConfig:
+    """The physics of every row's model: the settings' solver, cap, Jacobian and hinge armature."""
     armature = {} if s.flex_armature is None else {"flex_armature": s.flex_armature}
-    physics = PhysicsConfig(
+    return PhysicsConfig(
         iterations=s.iterations,
         ls_iterations=s.ls_iterations,
         contact_cap=s.contact_cap,
         jacobian=s.jacobian,
         **armature,
     )
-    return RobotConfig(n_segments, physics=physics)
+
+
+def robot_config(s: BenchSettings, n_segments: int) -> RobotConfig:
+    """The robot every row of ``n_segments`` is built from, with the settings' physics."""
+    return RobotConfig(n_segments, physics=physics_config(s))
 
 
 def _median_time(fn, repeats):
@@ -166,12 +170,12 @@ def bench_bare_mjx(robot: RobotConfig, terrain: str, batch: int, s: BenchSetting
     # repeating its last trial): one program over the whole batch hangs XLA:CPU's thread pool
     # in its batched Cholesky once batch x nv^3 is large (sim.rollout.auto_batch_block; 2 of 4
     # runs at 3 segments and batch 32 never finished on the 2-core VM).
-    block = sim.batch_block or batch
-    blocks = np.minimum(np.arange(-(-batch // block) * block), batch - 1).reshape(-1, block)
+    block = min(sim.batch_block or batch, batch)
     whole = (per_trial, qpos_ctrl0, st0.data)
-    inputs = (
-        [whole] if len(blocks) == 1 and block == batch else [jax.tree.map(lambda x, i=i: x[i], whole) for i in blocks]
-    )
+    inputs = [whole]
+    if block < batch:
+        blocks = np.minimum(np.arange(-(-batch // block) * block), batch - 1).reshape(-1, block)
+        inputs = [jax.tree.map(lambda x, i=i: x[i], whole) for i in blocks]
 
     def run_all():
         outs = [run(*args) for args in inputs]
@@ -239,11 +243,11 @@ def run_bench(s: BenchSettings, out_path: str | None = None, log=print) -> dict:
     from segwalk_mjx.sweep.runtime import git_info
 
     if s.end_to_end:  # a bad sweep file or an existing results directory fails before any row runs
+        from segwalk_mjx.bench.end_to_end import check_out_dir
         from segwalk_mjx.sweep.config import load_sweep
 
         load_sweep(s.end_to_end, trials=s.end_to_end_trials)
-        if s.end_to_end_out and os.path.exists(s.end_to_end_out):
-            raise FileExistsError(f"--end-to-end-out {s.end_to_end_out} exists: row (e) times a whole run")
+        check_out_dir(s.end_to_end_out)
     rows = []
     dev = jax.devices()[0]
     git = git_info()
@@ -305,9 +309,9 @@ def run_bench(s: BenchSettings, out_path: str | None = None, log=print) -> dict:
         from segwalk_mjx.bench.end_to_end import bench_end_to_end, kernel_share
 
         r = bench_end_to_end(s.end_to_end, s.end_to_end_trials, out_dir=s.end_to_end_out)
-        # Rows (a) ran robot_config's physics: a sweep with any other (solver, cap, armature,
+        # Rows (a) ran physics_config(s): a sweep with any other (solver, cap, armature,
         # timestep, friction) gets no kernel share rather than one against another model.
-        r["kernel_share"] = kernel_share(r, rows, dataclasses.asdict(robot_config(s, 3).physics))
+        r["kernel_share"] = kernel_share(r, rows, dataclasses.asdict(physics_config(s)))
         rows.append(r)
         log(
             _fmt(r)

@@ -9,6 +9,7 @@ the kernel; the throughput target is at least 0.85).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import tempfile
@@ -16,6 +17,12 @@ import time
 from pathlib import Path
 
 ROW = "e_end_to_end"
+
+
+def check_out_dir(out_dir) -> None:
+    """Row (e) times one whole run: a results directory that exists already would be a resume."""
+    if out_dir is not None and Path(out_dir).exists():
+        raise FileExistsError(f"--end-to-end-out {out_dir} exists: row (e) times a whole run, not a resume")
 
 
 def bench_end_to_end(sweep_path, trials: int | None = None, runtime=None, out_dir=None) -> dict:
@@ -31,10 +38,9 @@ def bench_end_to_end(sweep_path, trials: int | None = None, runtime=None, out_di
 
     sweep = load_sweep(sweep_path, trials=trials)
     cost = estimate(sweep)
-    if out_dir is not None and Path(out_dir).exists():
-        raise FileExistsError(f"--end-to-end-out {out_dir} exists: row (e) times a whole run, not a resume")
-    with tempfile.TemporaryDirectory() as tmp:
-        out = Path(out_dir) if out_dir is not None else Path(tmp) / "run"
+    check_out_dir(out_dir)
+    with tempfile.TemporaryDirectory() if out_dir is None else contextlib.nullcontext() as tmp:
+        out = Path(tmp) / "run" if out_dir is None else Path(out_dir)
         t0 = time.perf_counter()
         run_sweep(sweep, out, runtime=runtime, progress=False, log=lambda msg: None)
         wall = time.perf_counter() - t0
