@@ -36,3 +36,8 @@ def test_flex_armature_setting_reaches_the_hinges_and_is_checked(capsys):
     assert _settings().flex_armature is None  # the shipped hinges unless asked
     assert cli.main(["bench", "--quick", "--flex-armature", "1"]) == 2
     assert "physics.flex_armature=1.0 outside [1e-5, 1e-2] kg m^2" in capsys.readouterr().err
+
+
+def test_bench_refuses_an_existing_end_to_end_directory_before_compiling(tmp_path, capsys):
+    assert cli.main(["bench", "--quick", "--end-to-end", "sweeps/quick.toml", "--end-to-end-out", str(tmp_path)]) == 2
+    assert f"bench: --end-to-end-out {tmp_path} exists" in capsys.readouterr().err

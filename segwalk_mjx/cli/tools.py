@@ -21,10 +21,18 @@ def cmd_bench(args) -> int:
     from segwalk_mjx.bench.bench import robot_config, run_bench
 
     settings = settings_from(args)
-    try:  # the robots every row is built from, checked before anything compiles
+    # The robots every row is built from, and row (e)'s sweep and results directory: checked
+    # before anything compiles.
+    try:
         for n in settings.segments:
             robot_config(settings, n)
-    except ValueError as exc:
+        if settings.end_to_end:
+            from segwalk_mjx.bench.end_to_end import check_out_dir
+            from segwalk_mjx.sweep.config import load_sweep
+
+            load_sweep(settings.end_to_end, trials=settings.end_to_end_trials)
+            check_out_dir(settings.end_to_end_out)
+    except (ValueError, FileExistsError) as exc:
         raise UserError(f"bench: {exc}") from None
     run_bench(settings, args.out)
     print(f"record written to {args.out}")
