@@ -76,3 +76,26 @@ def test_cli_prints_and_writes_the_comparison(tmp_path, capsys):
     assert f"compare: the sweep in {unfinished} is not finished" in capsys.readouterr().err
     assert cli.main(["compare", str(a), str(tmp_path / "nothing")]) == 2
     assert "compare:" in capsys.readouterr().err
+
+
+def test_phaser_statistics_are_judged_only_when_both_fitted_the_phaser_on_the_same_trials():
+    a, b = _quick("compare_host_a.csv"), _quick("compare_host_b.csv")
+    shifted_error = b.assign(steady_error_mean_rad=b["steady_error_mean_rad"] * 3.0)
+    rows, _ = compare_tables(a, shifted_error)  # same trial ids: same calibration blocks
+    verdict = rows.set_index(["terrain", "statistic"])["agree"]
+    assert rows["same_phaser_trials"].all() and not verdict[("flat", "steady_error_mean_rad")]
+    other_trials = shifted_error.assign(trial_id=shifted_error["trial_id"] + 1000)
+    rows, _ = compare_tables(a, other_trials)
+    judged = rows.set_index(["terrain", "statistic"])["agree"]
+    assert not rows["same_phaser_trials"].any()
+    assert all(pd.isna(judged[(t, s)]) for t in ("flat", "rough") for s in ("lock_time_periods", "steady_error_mean_rad"))
+    assert judged[("flat", "speed_mps")] and judged[("rough", "success")]
+    text = format_comparison(rows, [], "A", "B")
+    assert "0 of 4 comparisons disagree" in text and "4 Phaser statistics (lock time, steady error) are not judged" in text
+    assert text.count("| not judged |") == 4
+    # Only the first calibration_trials ids name the block: B's later trials may differ.
+    later = b.assign(trial_id=np.where(b.groupby("terrain").cumcount() >= 4, b["trial_id"] + 1000, b["trial_id"]))
+    rows, _ = compare_tables(a, later, calibration_trials=(4, 4))
+    assert rows["same_phaser_trials"].all()
+    rows, _ = compare_tables(a, later, calibration_trials=(8, 8))
+    assert not rows["same_phaser_trials"].any()

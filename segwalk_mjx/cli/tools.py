@@ -212,16 +212,19 @@ def _args_compare(p: argparse.ArgumentParser):
 
 
 def cmd_compare(args) -> int:
+    from segwalk_mjx.metrics.defaults import DEFAULT_CALIBRATION_TRIALS
     from segwalk_mjx.report.compare import compare_tables, format_comparison
     from segwalk_mjx.report.results import load_results
 
-    tables = []
+    tables, calibration = [], []
     for root in (args.results_a, args.results_b):
         results = load_results(root, command="compare")
         if results.partial or results.manifest.get("status") != "complete":
             raise UserError(f"compare: the sweep in {root} is not finished; continue it with `segwalk resume {root}`")
         tables.append(results.trials)
-    rows, notes = compare_tables(*tables, seed=args.seed)
+        metrics = (results.manifest.get("sweep") or {}).get("metrics") or {}
+        calibration.append(int(metrics.get("calibration_trials", DEFAULT_CALIBRATION_TRIALS)))
+    rows, notes = compare_tables(*tables, seed=args.seed, calibration_trials=tuple(calibration))
     if rows.empty:
         raise UserError(
             f"compare: {args.results_a} and {args.results_b} share no case (robot length, terrain, parameters)"

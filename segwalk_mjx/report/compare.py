@@ -9,6 +9,14 @@ the values of every parameter either sweep varies. A difference *agrees* when it
 
 Samples: success over all trials; lock time over locked trials; steady error over locked trials
 that did not diverge; speed over trials that neither fell nor diverged.
+
+Lock time and steady error are measured with the case's Phaser, fitted on the case's first
+``calibration_trials`` trials (its calibration block). A bootstrap over trials leaves out the
+fit's own variation, which every trial of a sweep shares: the shipped physics on trial ids 0-999
+and 1000-1999 of one case gave median steady errors 8% apart while speed agreed to 0.04%
+(docs/BENCHMARKS.md). So where A's and B's calibration blocks are not the same trials, those two
+statistics are shown but not judged; sweeps that share trial ids (the same cases in the same
+order) judge them.
 """
 
 from __future__ import annotations
@@ -19,6 +27,7 @@ import numpy as np
 import pandas as pd
 
 from segwalk_mjx.control.params import PARAM_NAMES
+from segwalk_mjx.metrics.defaults import DEFAULT_CALIBRATION_TRIALS
 from segwalk_mjx.report.stats import Z_95, ordered_terrains, success_mask, wilson_interval
 
 N_BOOT = 2000
@@ -36,6 +45,8 @@ def _samples(df: pd.DataFrame) -> dict[str, np.ndarray]:
         "speed_mps": df["speed_mps"].to_numpy(np.float64)[~diverged & ~fell],
     }
 
+
+PHASER_STATISTICS = ("lock_time_periods", "steady_error_mean_rad")
 
 STATISTICS = {
     "success": "success rate",
@@ -85,12 +96,25 @@ def case_columns(a: pd.DataFrame, b: pd.DataFrame) -> list[str]:
     return ["n_segments", "terrain", *varied]
 
 
-def compare_tables(a: pd.DataFrame, b: pd.DataFrame, seed: int = 0) -> tuple[pd.DataFrame, list[str]]:
+def calibration_block(group: pd.DataFrame, calibration_trials: int) -> frozenset[int]:
+    """Trial ids a case's Phaser was fitted on: its first ``calibration_trials`` (sweep/config.py)."""
+    ids = np.sort(group["trial_id"].to_numpy(np.int64))
+    return frozenset(int(i) for i in ids[:calibration_trials])
+
+
+def compare_tables(
+    a: pd.DataFrame,
+    b: pd.DataFrame,
+    seed: int = 0,
+    calibration_trials: tuple[int, int] = (DEFAULT_CALIBRATION_TRIALS, DEFAULT_CALIBRATION_TRIALS),
+) -> tuple[pd.DataFrame, list[str]]:
     """One row per (case, statistic) present in both tables, and notes on the cases only one has.
 
-    Row columns: the case columns, ``statistic``, ``a``, ``b`` (the values), ``difference`` (b - a),
-    ``low``, ``high`` (its 95% interval), ``agree`` (the interval holds 0; NaN when either side
-    has no sample), ``n_a``, ``n_b`` (trials of the case).
+    ``calibration_trials``: A's and B's ``[metrics] calibration_trials``. Row columns: the case
+    columns, ``statistic``, ``a``, ``b`` (the values), ``difference`` (b - a), ``low``, ``high``
+    (its 95% interval), ``agree`` (the interval holds 0; NA when either side has no sample, or for
+    a Phaser statistic when ``same_phaser_trials`` is false), ``same_phaser_trials`` (A and B fitted
+    the case's Phaser on the same trial ids), ``n_a``, ``n_b`` (trials of the case).
     """
     keys = case_columns(a, b)
     groups_a = dict(tuple(a.groupby(keys, sort=False)))
@@ -102,7 +126,8 @@ def compare_tables(a: pd.DataFrame, b: pd.DataFrame, seed: int = 0) -> tuple[pd.
     rows = []
     for key in shared:
         ga, gb = groups_a[key], groups_b[key]
-        case = {**dict(zip(keys, key, strict=True)), "n_a": len(ga), "n_b": len(gb)}
+        same = calibration_block(ga, calibration_trials[0]) == calibration_block(gb, calibration_trials[1])
+        case = {**dict(zip(keys, key, strict=True)), "same_phaser_trials": same, "n_a": len(ga), "n_b": len(gb)}
         ka, kb = int(success_mask(ga).sum()), int(success_mask(gb).sum())
         d, lo, hi = proportion_difference(ka, len(ga), kb, len(gb))
         rows.append(
@@ -122,11 +147,20 @@ def compare_tables(a: pd.DataFrame, b: pd.DataFrame, seed: int = 0) -> tuple[pd.
             va = float(np.median(sa[stat])) if sa[stat].size else math.nan
             vb = float(np.median(sb[stat])) if sb[stat].size else math.nan
             rows.append({**case, "statistic": stat, "a": va, "b": vb, "difference": d, "low": lo, "high": hi})
-    out = pd.DataFrame(rows, columns=[*keys, "statistic", "a", "b", "difference", "low", "high", "n_a", "n_b"])
+    columns = [*keys, "statistic", "a", "b", "difference", "low", "high", "same_phaser_trials", "n_a", "n_b"]
+    out = pd.DataFrame(rows, columns=columns)
     finite = np.isfinite(out["low"].to_numpy(float)) & np.isfinite(out["high"].to_numpy(float))
+    judged = finite & ~(out["statistic"].isin(PHASER_STATISTICS) & ~out["same_phaser_trials"].astype(bool))
     agree = (out["low"] <= 0) & (out["high"] >= 0)
-    out["agree"] = pd.array(np.where(finite, agree, pd.NA), dtype="boolean")
+    out["agree"] = pd.array(np.where(judged, agree, pd.NA), dtype="boolean")
     return out, notes
+
+
+def _phaser_unjudged(rows: pd.DataFrame) -> np.ndarray:
+    """Rows of a Phaser statistic whose case's Phaser A and B fitted on different trials."""
+    if "same_phaser_trials" not in rows:
+        return np.zeros(len(rows), bool)
+    return (rows["statistic"].isin(PHASER_STATISTICS) & ~rows["same_phaser_trials"].astype(bool)).to_numpy()
 
 
 def _case_text(keys: list[str], key: tuple) -> str:
@@ -141,23 +175,31 @@ def format_comparison(rows: pd.DataFrame, notes: list[str], name_a: str, name_b:
     """Markdown: a summary sentence, then one table row per comparison (disagreements in bold)."""
     judged = rows["agree"].dropna()
     n_bad = int((~judged.astype(bool)).sum())
+    unpaired = _phaser_unjudged(rows)
+    n_empty = len(rows) - len(judged) - int(unpaired.sum())
     lines = [
         f"# Comparison: A = `{name_a}`, B = `{name_b}`",
         "",
         f"{n_bad} of {len(judged)} comparisons disagree at 95% (about {0.05 * len(judged):.1f} would by chance "
-        f"alone){'' if len(judged) == len(rows) else f'; {len(rows) - len(judged)} without a sample on one side'}.",
+        f"alone){'' if n_empty == 0 else f'; {n_empty} without a sample on one side'}.",
         "",
     ]
-    keys = [
-        c for c in rows.columns if c not in ("statistic", "a", "b", "difference", "low", "high", "agree", "n_a", "n_b")
-    ]
+    if unpaired.any():
+        lines += [
+            f"{int(unpaired.sum())} Phaser statistics (lock time, steady error) are not judged: in their cases A and "
+            "B fitted the Phaser on different trials, an offset shared by every trial that the intervals leave out. "
+            "Sweeps that share trial ids judge them.",
+            "",
+        ]
+    skip = ("statistic", "a", "b", "difference", "low", "high", "agree", "same_phaser_trials", "n_a", "n_b")
+    keys = [c for c in rows.columns if c not in skip]
     lines += [
         "| " + " | ".join([*keys, "statistic", "A", "B", "B - A [95%]", "trials A / B", "agree"]) + " |",
         "| " + " | ".join(["---"] * (len(keys) + 6)) + " |",
     ]
-    for r in rows.itertuples(index=False):
+    for r, not_judged in zip(rows.itertuples(index=False), unpaired, strict=True):
         r = r._asdict()
-        verdict = "-" if pd.isna(r["agree"]) else ("yes" if r["agree"] else "**no**")
+        verdict = "not judged" if not_judged else "-" if pd.isna(r["agree"]) else ("yes" if r["agree"] else "**no**")
         interval = f"{_num(r['difference'])} [{_num(r['low'])}, {_num(r['high'])}]"
         lines.append(
             "| "
