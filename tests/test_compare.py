@@ -99,3 +99,6 @@ def test_phaser_statistics_are_judged_only_when_both_fitted_the_phaser_on_the_sa
     assert rows["same_phaser_trials"].all()
     rows, _ = compare_tables(a, later, calibration_trials=(8, 8))
     assert not rows["same_phaser_trials"].any()
+    # A sweep of B's trials under other ids (random_offset) fitted its Phaser on the same trials.
+    rows, _ = compare_tables(a, other_trials, random_offsets=(0, -1000))
+    assert rows["same_phaser_trials"].all()

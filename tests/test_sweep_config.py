@@ -235,6 +235,8 @@ def test_wrong_types_are_all_reported():
         ({"sweep": {"duration_s": 4000.0}}, "sweep.duration_s", "(0, 3600]"),
         ({"sweep": {"duration_s": 0.0}}, "sweep.duration_s", "(0, 3600]"),
         ({"sweep": {"seed": -1}}, "sweep.seed", "[0, "),
+        ({"sweep": {"random_offset": -1}}, "sweep.random_offset", "[0, 2147483647]"),
+        ({"sweep": {"random_offset": 2**31}}, "sweep.random_offset", "[0, 2147483647]"),
         ({"robot": {"segments": [3, 40]}}, "robot.segments", "[2, 32]"),
         ({"robot": {"segments": 1}}, "robot.segments", "[2, 32]"),
         ({"terrain": {"kinds": ["flat", "lava"]}}, "terrain.kinds", "floating, flat, rough, hill, stairs"),
@@ -441,3 +443,23 @@ def test_flex_armature_builds_the_hinges_and_its_default_keeps_old_hashes():
     assert np.allclose(model.dof_armature[flex], 1e-3) and not np.any(np.isclose(model.dof_armature[~flex], 1e-3))
     shipped = make({"physics": {"flex_armature": 1e-4}})
     assert shipped.hash == make().hash and stiff.hash != make().hash
+
+
+def test_random_offset_makes_a_subset_sweep_draw_the_other_sweeps_trials():
+    """A sweep of one of another's cases with random_offset = that case's first trial id draws the
+    same parameters and trial keys per trial; offset 0 keeps the hash of a sweep without the key."""
+    import jax
+
+    from segwalk_mjx.sim.rollout import trial_keys
+
+    draw = {"t_fall": {"uniform": [0.0, 0.3]}}
+    whole = make({"params": draw, "sweep": {"seed": 5, "trials": 4}, "terrain": {"kinds": ["flat", "rough"]}})
+    rough = make({"params": draw, "sweep": {"seed": 5, "trials": 4, "random_offset": 4}, "terrain": {"kinds": ["rough"]}})
+    ids = np.arange(4)
+    assert np.array_equal(rough.random_ids(ids), whole.cases[1].trial_ids)
+    assert np.array_equal(rough.trial_params(ids)["t_fall"], whole.trial_params(ids + 4)["t_fall"])
+    assert not np.array_equal(rough.trial_params(ids)["t_fall"], whole.trial_params(ids)["t_fall"])
+    assert np.array_equal(
+        jax.random.key_data(trial_keys(5, rough.random_ids(ids))), jax.random.key_data(trial_keys(5, ids + 4))
+    )
+    assert make({"sweep": {"random_offset": 0}}).hash == make().hash != make({"sweep": {"random_offset": 4}}).hash

@@ -143,6 +143,32 @@ def test_chunk_size_invariance(run4, run7):
                 assert np.array_equal(p[k], q[k]), (case, k)
 
 
+def test_random_offset_reruns_one_case_of_a_sweep_trial_for_trial(env, workdir, run4):
+    """Case 2 (rough, psi_max 0.58: trials 16-23) on its own with random_offset = 16 simulates the
+    same trials and fits the same Phaser: every number of its table is the whole sweep's."""
+    one_case = SWEEP.replace('seed = 7', 'seed = 7\nrandom_offset = 16').replace('kinds = ["flat", "rough"]', 'kinds = ["rough"]')
+    one_case = one_case.replace("psi_max = [0.58, 0.6]", "psi_max = 0.58")
+    (workdir / "one_case.toml").write_text(one_case)
+    out = workdir / "one_case"
+    res = segwalk(env, "run", workdir / "one_case.toml", "--out", out, "--chunk-size", 4, "--no-progress")
+    assert res.returncode == 0, res.stderr
+    a = table(run4[0]).set_index("trial_id").loc[16:23].reset_index(drop=True)
+    b = table(out).reset_index(drop=True)
+    assert len(b) == 8 and (b["trial_id"].to_numpy() == np.arange(8)).all()
+    floats = [c for c in a.select_dtypes("float64").columns if c in b]
+    x, y = a[floats].to_numpy(), b[floats].to_numpy()
+    assert np.array_equal(np.isnan(x), np.isnan(y)) and np.isfinite(y[:, floats.index("steady_error_mean_rad")]).all()
+    assert np.nanmax(np.abs(x - y) / np.maximum(np.abs(x), 1e-9)) < 1e-12
+    # compare sees one Phaser calibration block (delta_phi, drawn per trial, left out of the case key).
+    from segwalk_mjx.report.compare import compare_tables
+
+    whole, alone = (table(d).drop(columns="delta_phi") for d in (run4[0], out))
+    rows, _ = compare_tables(whole, alone, calibration_trials=(5, 5), random_offsets=(0, 16))
+    assert len(rows) == 4 and rows["same_phaser_trials"].all() and rows["agree"].all(), rows
+    rows, _ = compare_tables(whole, alone, calibration_trials=(5, 5))
+    assert not rows["same_phaser_trials"].any()
+
+
 def test_outputs(env, run4):
     out, res = run4
     df = table(out)

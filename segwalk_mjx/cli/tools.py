@@ -216,7 +216,7 @@ def cmd_compare(args) -> int:
     from segwalk_mjx.report.compare import compare_tables, format_comparison
     from segwalk_mjx.report.results import load_results
 
-    tables, calibration = [], []
+    tables, calibration, offsets = [], [], []
     for root in (args.results_a, args.results_b):
         results = load_results(root, command="compare")
         if results.partial or results.manifest.get("status") != "complete":
@@ -224,7 +224,10 @@ def cmd_compare(args) -> int:
         tables.append(results.trials)
         metrics = (results.manifest.get("sweep") or {}).get("metrics") or {}
         calibration.append(int(metrics.get("calibration_trials", DEFAULT_CALIBRATION_TRIALS)))
-    rows, notes = compare_tables(*tables, seed=args.seed, calibration_trials=tuple(calibration))
+        offsets.append(int(((results.manifest.get("sweep") or {}).get("sweep") or {}).get("random_offset", 0)))
+    rows, notes = compare_tables(
+        *tables, seed=args.seed, calibration_trials=tuple(calibration), random_offsets=tuple(offsets)
+    )
     if rows.empty:
         raise UserError(
             f"compare: {args.results_a} and {args.results_b} share no case (robot length, terrain, parameters)"

@@ -15,8 +15,9 @@ Lock time and steady error are measured with the case's Phaser, fitted on the ca
 fit's own variation, which every trial of a sweep shares: the shipped physics on trial ids 0-999
 and 1000-1999 of one case gave median steady errors 8% apart while speed agreed to 0.04%
 (docs/BENCHMARKS.md). So where A's and B's calibration blocks are not the same trials, those two
-statistics are shown but not judged; sweeps that share trial ids (the same cases in the same
-order) judge them.
+statistics are shown but not judged. Trials are the same when they draw the same randomness
+(``trial_id + random_offset``): sweeps of the same cases in the same order, or a sweep of some of
+another's cases with ``[sweep] random_offset``, judge them.
 """
 
 from __future__ import annotations
@@ -96,10 +97,11 @@ def case_columns(a: pd.DataFrame, b: pd.DataFrame) -> list[str]:
     return ["n_segments", "terrain", *varied]
 
 
-def calibration_block(group: pd.DataFrame, calibration_trials: int) -> frozenset[int]:
-    """Trial ids a case's Phaser was fitted on: its first ``calibration_trials`` (sweep/config.py)."""
+def calibration_block(group: pd.DataFrame, calibration_trials: int, random_offset: int = 0) -> frozenset[int]:
+    """The trials a case's Phaser was fitted on, its first ``calibration_trials`` (sweep/config.py),
+    named by the ids they draw their randomness by (``trial_id + random_offset``)."""
     ids = np.sort(group["trial_id"].to_numpy(np.int64))
-    return frozenset(int(i) for i in ids[:calibration_trials])
+    return frozenset(int(i) + random_offset for i in ids[:calibration_trials])
 
 
 def compare_tables(
@@ -107,10 +109,12 @@ def compare_tables(
     b: pd.DataFrame,
     seed: int = 0,
     calibration_trials: tuple[int, int] = (DEFAULT_CALIBRATION_TRIALS, DEFAULT_CALIBRATION_TRIALS),
+    random_offsets: tuple[int, int] = (0, 0),
 ) -> tuple[pd.DataFrame, list[str]]:
     """One row per (case, statistic) present in both tables, and notes on the cases only one has.
 
-    ``calibration_trials``: A's and B's ``[metrics] calibration_trials``. Row columns: the case
+    ``calibration_trials``, ``random_offsets``: A's and B's ``[metrics] calibration_trials`` and
+    ``[sweep] random_offset``. Row columns: the case
     columns, ``statistic``, ``a``, ``b`` (the values), ``difference`` (b - a), ``low``, ``high``
     (its 95% interval), ``agree`` (the interval holds 0; NA when either side has no sample, or for
     a Phaser statistic when ``same_phaser_trials`` is false), ``same_phaser_trials`` (A and B fitted
@@ -126,7 +130,9 @@ def compare_tables(
     rows = []
     for key in shared:
         ga, gb = groups_a[key], groups_b[key]
-        same = calibration_block(ga, calibration_trials[0]) == calibration_block(gb, calibration_trials[1])
+        same = calibration_block(ga, calibration_trials[0], random_offsets[0]) == calibration_block(
+            gb, calibration_trials[1], random_offsets[1]
+        )
         case = {**dict(zip(keys, key, strict=True)), "same_phaser_trials": same, "n_a": len(ga), "n_b": len(gb)}
         ka, kb = int(success_mask(ga).sum()), int(success_mask(gb).sum())
         d, lo, hi = proportion_difference(ka, len(ga), kb, len(gb))
@@ -188,7 +194,7 @@ def format_comparison(rows: pd.DataFrame, notes: list[str], name_a: str, name_b:
         lines += [
             f"{int(unpaired.sum())} Phaser statistics (lock time, steady error) are not judged: in their cases A and "
             "B fitted the Phaser on different trials, an offset shared by every trial that the intervals leave out. "
-            "Sweeps that share trial ids judge them.",
+            "Sweeps of the same trials judge them (the same cases in the same order, or `[sweep] random_offset`).",
             "",
         ]
     skip = ("statistic", "a", "b", "difference", "low", "high", "agree", "same_phaser_trials", "n_a", "n_b")

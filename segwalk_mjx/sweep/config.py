@@ -7,7 +7,9 @@ Enumeration (fixes ``trial_id`` and ``case_id``): segments (file order) x terrai
 order) x grid values (itertools.product over the grid parameters in ``PARAM_NAMES`` order, each
 axis in file order); each case holds ``trials`` consecutive trial ids,
 ``trial_id = case_id * trials + k``. Random parameters of a trial are drawn, in ``PARAM_NAMES``
-order, from ``np.random.default_rng([seed, trial_id])``, so nothing depends on chunking.
+order, from ``np.random.default_rng([seed, trial_id + random_offset])`` (``random_ids``; the
+trial's JAX key folds in the same id), so nothing depends on chunking, and a sweep of some of
+another's cases reproduces their trials with ``random_offset`` = the first one's trial id.
 
 Chunks: trials are grouped by segment count and trial duration (one compiled simulator each). Within a group the
 first min(calibration_trials, trials) trials of every case (the case's calibration block) come
@@ -101,6 +103,7 @@ class Sweep:
         self.name: str = s["name"]
         self.seed: int = s["seed"]
         self.trials: int = s["trials"]
+        self.random_offset: int = s["random_offset"]
         # "auto": the benchmarked GPU's plan until a run plans it (chunk_plan.plan_auto_chunks).
         self.chunk_size_auto: bool = s["chunk_size"] == "auto"
         self.chunk_size: int = 0 if self.chunk_size_auto else s["chunk_size"]
@@ -170,6 +173,10 @@ class Sweep:
     def case_of(self, trial_ids) -> np.ndarray:
         return np.asarray(trial_ids, dtype=np.int64) // self.trials
 
+    def random_ids(self, trial_ids) -> np.ndarray:
+        """The ids trials draw their randomness by: ``trial_id + random_offset``, int64."""
+        return np.asarray(trial_ids, dtype=np.int64) + self.random_offset
+
     def trial_params(self, trial_ids) -> dict[str, np.ndarray]:
         """float64 value of every ControllerParams field per trial, keyed by name."""
         ids = np.asarray(trial_ids, dtype=np.int64)
@@ -179,7 +186,7 @@ class Sweep:
         draws = {}
         if uniform:
             d = np.empty((len(ids), len(uniform)))
-            for i, tid in enumerate(ids):
+            for i, tid in enumerate(self.random_ids(ids)):
                 rng = np.random.default_rng([self.seed, int(tid)])
                 d[i] = [rng.uniform(p.values[0], p.values[1]) for p in uniform]
             draws = {p.name: d[:, j] for j, p in enumerate(uniform)}
@@ -394,6 +401,7 @@ def _without_later_defaults(resolved: dict) -> dict:
         "terrain": {"params": {}},
         "params": {**_physical_defaults(resolved), **shapes},
         "physics": {"contact_cap": 0, "flex_armature": PhysicsConfig().flex_armature},
+        "sweep": {"random_offset": 0},
     }
     out = dict(resolved)
     for section, defaults in later.items():

@@ -94,7 +94,7 @@ def resimulate(trial: StoredTrial, seconds: float | None = None, record_qpos: bo
         ids = np.concatenate([ids, np.full(sweep.chunk_size - len(ids), ids[-1], np.int64)])
     values = sweep.trial_params(ids)
     params = ControllerParams(*[np.asarray(values[k], dtype=np.float32) for k in PARAM_NAMES])
-    keys = trial_keys(sweep.seed, ids)
+    keys = trial_keys(sweep.seed, sweep.random_ids(ids))
     codes = sweep.terrain_codes(ids)
     out = sim.rollout(keys, params, codes)
     row = int(np.flatnonzero(ids == trial.trial_id)[0])

@@ -184,7 +184,7 @@ class _Run:
         devices = None if device is None else [device]
         case = self.sweep.cases[int(ids[0]) // self.sweep.trials]  # a batch holds one group's trials
         n_samples = self.sweep.sim_config(case.n_segments, case.duration_s).n_samples
-        keys = trial_keys(self.sweep.seed, padded)
+        keys = trial_keys(self.sweep.seed, self.sweep.random_ids(padded))
         return sim.launch(keys, params, codes, nan_mask=nan_mask, devices=devices, n_samples=n_samples)
 
     @staticmethod

@@ -10,7 +10,11 @@ defaults are listed. Unknown sections or keys are errors.
     (int >= 1, trials simulated at once, or "auto", the default: picked from the device's free
     memory when the run starts, :mod:`segwalk_mjx.sweep.chunk_plan`), ``duration_s`` (float in (0, 3600], default
     20), ``drop_invalid_cases`` (bool, default false: a grid combination that violates a
-    parameter constraint, e.g. psi_thres >= psi_max, is an error; true: such cases are left out).
+    parameter constraint, e.g. psi_thres >= psi_max, is an error; true: such cases are left out),
+    ``random_offset`` (int in [0, 2**31), default 0: trial i draws its terrain, initial phases,
+    pose and random parameters as trial i + random_offset would, so a sweep of some of another
+    sweep's cases reproduces their trials and Phaser calibration blocks: the 3-segment half of
+    ``paper.toml`` on its own is ``random_offset = 5000``).
 ``[robot]``
     ``segments`` (int or list of int in [2, 32], default [3]); one compiled model per value.
 ``[physics]`` (-> ``PhysicsConfig``)
@@ -71,6 +75,7 @@ except ImportError:  # pragma: no cover - the per-trial check alone still catche
 
 SCHEMA_VERSION = 1
 MAX_SEED = 2**32 - 1
+MAX_RANDOM_OFFSET = 2**31 - 1  # trial keys fold in trial_id + offset as uint32
 
 
 _PHYS_DEFAULTS = PhysicsConfig()
@@ -86,6 +91,7 @@ _SCHEMA: dict[str, dict[str, tuple[str, object]]] = {
         "chunk_size": ("int_or_auto", "auto"),
         "duration_s": ("float", 20.0),
         "drop_invalid_cases": ("bool", False),
+        "random_offset": ("int", 0),
     },
     "robot": {"segments": ("int_list", [3])},
     "physics": {
@@ -323,6 +329,8 @@ def _check_ranges(resolved: dict, errors: list[str], bad: set[str]):
         errors.append('sweep.name="" must not be empty')
     if ok("sweep.seed") and not 0 <= s["seed"] <= MAX_SEED:
         errors.append(f"sweep.seed={s['seed']} outside allowed range [0, {MAX_SEED}]")
+    if ok("sweep.random_offset") and not 0 <= s["random_offset"] <= MAX_RANDOM_OFFSET:
+        errors.append(f"sweep.random_offset={s['random_offset']} outside allowed range [0, {MAX_RANDOM_OFFSET}]")
     if ok("sweep.trials") and s["trials"] < 1:
         errors.append(f"sweep.trials={s['trials']} must be an integer >= 1")
     if ok("sweep.chunk_size") and s["chunk_size"] != "auto" and s["chunk_size"] < 1:
