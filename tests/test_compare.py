@@ -78,7 +78,7 @@ def test_cli_prints_and_writes_the_comparison(tmp_path, capsys):
     assert "compare:" in capsys.readouterr().err
 
 
-def test_phaser_statistics_are_judged_only_when_both_fitted_the_phaser_on_the_same_trials():
+def test_phaser_verdicts_say_when_a_and_b_fitted_the_phaser_on_other_trials():
     a, b = _quick("compare_host_a.csv"), _quick("compare_host_b.csv")
     shifted_error = b.assign(steady_error_mean_rad=b["steady_error_mean_rad"] * 3.0)
     rows, _ = compare_tables(a, shifted_error)  # same trial ids: same calibration blocks
@@ -86,13 +86,12 @@ def test_phaser_statistics_are_judged_only_when_both_fitted_the_phaser_on_the_sa
     assert rows["same_phaser_trials"].all() and not verdict[("flat", "steady_error_mean_rad")]
     other_trials = shifted_error.assign(trial_id=shifted_error["trial_id"] + 1000)
     rows, _ = compare_tables(a, other_trials)
-    judged = rows.set_index(["terrain", "statistic"])["agree"]
-    assert not rows["same_phaser_trials"].any()
-    assert all(pd.isna(judged[(t, s)]) for t in ("flat", "rough") for s in ("lock_time_periods", "steady_error_mean_rad"))
-    assert judged[("flat", "speed_mps")] and judged[("rough", "success")]
+    verdict = rows.set_index(["terrain", "statistic"])["agree"]
+    assert not rows["same_phaser_trials"].any() and not verdict[("flat", "steady_error_mean_rad")]
     text = format_comparison(rows, [], "A", "B")
-    assert "0 of 4 comparisons disagree" in text and "4 Phaser statistics (lock time, steady error) are not judged" in text
-    assert text.count("| not judged |") == 4
+    assert "(*) 4 verdicts on lock time and steady error compare Phasers fitted on different trials" in text
+    assert text.count(" (*) |") == 4 and "| **no** (*) |" in text
+    assert "(*)" not in format_comparison(compare_tables(a, shifted_error)[0], [], "A", "B")
     # Only the first calibration_trials ids name the block: B's later trials may differ.
     later = b.assign(trial_id=np.where(b.groupby("terrain").cumcount() >= 4, b["trial_id"] + 1000, b["trial_id"]))
     rows, _ = compare_tables(a, later, calibration_trials=(4, 4))

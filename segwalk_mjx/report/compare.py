@@ -11,13 +11,12 @@ Samples: success over all trials; lock time over locked trials; steady error ove
 that did not diverge; speed over trials that neither fell nor diverged.
 
 Lock time and steady error are measured with the case's Phaser, fitted on the case's first
-``calibration_trials`` trials (its calibration block). A bootstrap over trials leaves out the
-fit's own variation, which every trial of a sweep shares: the shipped physics on trial ids 0-999
-and 1000-1999 of one case gave median steady errors 8% apart while speed agreed to 0.04%
-(docs/BENCHMARKS.md). So where A's and B's calibration blocks are not the same trials, those two
-statistics are shown but not judged. Trials are the same when they draw the same randomness
-(``trial_id + random_offset``): sweeps of the same cases in the same order, or a sweep of some of
-another's cases with ``[sweep] random_offset``, judge them.
+``calibration_trials`` trials (its calibration block). Where A's and B's blocks are not the same
+trials, each side's fit adds an offset shared by all its trials, which a bootstrap over trials
+leaves out; those verdicts are marked (``same_phaser_trials``; its size:
+``scripts/calibration_spread.py``, docs/BENCHMARKS.md). Trials are the same when they draw the
+same randomness (``trial_id + random_offset``): sweeps of the same cases in the same order, or a
+sweep of some of another's cases with ``[sweep] random_offset``.
 """
 
 from __future__ import annotations
@@ -116,9 +115,9 @@ def compare_tables(
     ``calibration_trials``, ``random_offsets``: A's and B's ``[metrics] calibration_trials`` and
     ``[sweep] random_offset``. Row columns: the case
     columns, ``statistic``, ``a``, ``b`` (the values), ``difference`` (b - a), ``low``, ``high``
-    (its 95% interval), ``agree`` (the interval holds 0; NA when either side has no sample, or for
-    a Phaser statistic when ``same_phaser_trials`` is false), ``same_phaser_trials`` (A and B fitted
-    the case's Phaser on the same trial ids), ``n_a``, ``n_b`` (trials of the case).
+    (its 95% interval), ``agree`` (the interval holds 0; NA when either side has no sample),
+    ``same_phaser_trials`` (A and B fitted the case's Phaser on the same trials), ``n_a``, ``n_b``
+    (trials of the case).
     """
     keys = case_columns(a, b)
     groups_a = dict(tuple(a.groupby(keys, sort=False)))
@@ -156,13 +155,12 @@ def compare_tables(
     columns = [*keys, "statistic", "a", "b", "difference", "low", "high", "same_phaser_trials", "n_a", "n_b"]
     out = pd.DataFrame(rows, columns=columns)
     finite = np.isfinite(out["low"].to_numpy(float)) & np.isfinite(out["high"].to_numpy(float))
-    judged = finite & ~(out["statistic"].isin(PHASER_STATISTICS) & ~out["same_phaser_trials"].astype(bool))
     agree = (out["low"] <= 0) & (out["high"] >= 0)
-    out["agree"] = pd.array(np.where(judged, agree, pd.NA), dtype="boolean")
+    out["agree"] = pd.array(np.where(finite, agree, pd.NA), dtype="boolean")
     return out, notes
 
 
-def _phaser_unjudged(rows: pd.DataFrame) -> np.ndarray:
+def _other_phaser_trials(rows: pd.DataFrame) -> np.ndarray:
     """Rows of a Phaser statistic whose case's Phaser A and B fitted on different trials."""
     if "same_phaser_trials" not in rows:
         return np.zeros(len(rows), bool)
@@ -181,20 +179,19 @@ def format_comparison(rows: pd.DataFrame, notes: list[str], name_a: str, name_b:
     """Markdown: a summary sentence, then one table row per comparison (disagreements in bold)."""
     judged = rows["agree"].dropna()
     n_bad = int((~judged.astype(bool)).sum())
-    unpaired = _phaser_unjudged(rows)
-    n_empty = len(rows) - len(judged) - int(unpaired.sum())
+    marked = _other_phaser_trials(rows)
     lines = [
         f"# Comparison: A = `{name_a}`, B = `{name_b}`",
         "",
         f"{n_bad} of {len(judged)} comparisons disagree at 95% (about {0.05 * len(judged):.1f} would by chance "
-        f"alone){'' if n_empty == 0 else f'; {n_empty} without a sample on one side'}.",
+        f"alone){'' if len(judged) == len(rows) else f'; {len(rows) - len(judged)} without a sample on one side'}.",
         "",
     ]
-    if unpaired.any():
+    if marked.any():
         lines += [
-            f"{int(unpaired.sum())} Phaser statistics (lock time, steady error) are not judged: in their cases A and "
-            "B fitted the Phaser on different trials, an offset shared by every trial that the intervals leave out. "
-            "Sweeps of the same trials judge them (the same cases in the same order, or `[sweep] random_offset`).",
+            f"(*) {int(marked.sum())} verdicts on lock time and steady error compare Phasers fitted on different "
+            "trials: each fit's offset, shared by all of its sweep's trials, is outside their intervals. Sweeps of "
+            "the same trials (the same cases in the same order, or `[sweep] random_offset`) leave it out.",
             "",
         ]
     skip = ("statistic", "a", "b", "difference", "low", "high", "agree", "same_phaser_trials", "n_a", "n_b")
@@ -203,9 +200,9 @@ def format_comparison(rows: pd.DataFrame, notes: list[str], name_a: str, name_b:
         "| " + " | ".join([*keys, "statistic", "A", "B", "B - A [95%]", "trials A / B", "agree"]) + " |",
         "| " + " | ".join(["---"] * (len(keys) + 6)) + " |",
     ]
-    for r, not_judged in zip(rows.itertuples(index=False), unpaired, strict=True):
+    for r, other in zip(rows.itertuples(index=False), marked, strict=True):
         r = r._asdict()
-        verdict = "not judged" if not_judged else "-" if pd.isna(r["agree"]) else ("yes" if r["agree"] else "**no**")
+        verdict = "-" if pd.isna(r["agree"]) else ("yes" if r["agree"] else "**no**") + (" (*)" if other else "")
         interval = f"{_num(r['difference'])} [{_num(r['low'])}, {_num(r['high'])}]"
         lines.append(
             "| "
