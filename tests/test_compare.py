@@ -89,8 +89,8 @@ def test_phaser_verdicts_say_when_a_and_b_fitted_the_phaser_on_other_trials():
     verdict = rows.set_index(["terrain", "statistic"])["agree"]
     assert not rows["same_phaser_trials"].any() and not verdict[("flat", "steady_error_mean_rad")]
     text = format_comparison(rows, [], "A", "B")
-    assert "(*) 4 verdicts on lock time and steady error compare Phasers fitted on different trials" in text
-    assert text.count(" (*) |") == 4 and "| **no** (*) |" in text
+    assert "(*) 2 steady error verdicts compare Phasers fitted on different trials" in text
+    assert text.count(" (*) |") == 2 and "| **no** (*) |" in text
     assert "(*)" not in format_comparison(compare_tables(a, shifted_error)[0], [], "A", "B")
     # Only the first calibration_trials ids name the block: B's later trials may differ.
     later = b.assign(trial_id=np.where(b.groupby("terrain").cumcount() >= 4, b["trial_id"] + 1000, b["trial_id"]))
@@ -101,3 +101,14 @@ def test_phaser_verdicts_say_when_a_and_b_fitted_the_phaser_on_other_trials():
     # A sweep of B's trials under other ids (random_offset) fitted its Phaser on the same trials.
     rows, _ = compare_tables(a, other_trials, random_offsets=(0, -1000))
     assert rows["same_phaser_trials"].all()
+
+
+def test_the_hilbert_steady_error_is_compared_where_both_tables_have_it():
+    a, b = _quick("compare_host_a.csv"), _quick("compare_host_b.csv")
+    a, b = (t.assign(steady_error_hilbert_rad=t["steady_error_mean_rad"] * 1.1) for t in (a, b))
+    rows, _ = compare_tables(a, b.assign(steady_error_hilbert_rad=b["steady_error_hilbert_rad"] * 3.0))
+    verdict = rows.set_index(["terrain", "statistic"])["agree"]
+    assert len(rows) == 2 * 5 and not verdict[("flat", "steady_error_hilbert_rad")]
+    assert verdict[("flat", "steady_error_mean_rad")]
+    rows, _ = compare_tables(a, b.drop(columns="steady_error_hilbert_rad"))
+    assert "steady_error_hilbert_rad" not in set(rows["statistic"])

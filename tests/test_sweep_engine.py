@@ -164,7 +164,7 @@ def test_random_offset_reruns_one_case_of_a_sweep_trial_for_trial(env, workdir, 
 
     whole, alone = (table(d).drop(columns="delta_phi") for d in (run4[0], out))
     rows, _ = compare_tables(whole, alone, calibration_trials=(5, 5), random_offsets=(0, 16))
-    assert len(rows) == 4 and rows["same_phaser_trials"].all() and rows["agree"].all(), rows
+    assert len(rows) == 5 and rows["same_phaser_trials"].all() and rows["agree"].all(), rows
     rows, _ = compare_tables(whole, alone, calibration_trials=(5, 5))
     assert not rows["same_phaser_trials"].any()
 

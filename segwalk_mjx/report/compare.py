@@ -8,15 +8,21 @@ the values of every parameter either sweep varies. A difference *agrees* when it
 0. With many comparisons about 5% disagree by chance alone at 95%; the summary says how many did.
 
 Samples: success over all trials; lock time over locked trials; steady error over locked trials
-that did not diverge; speed over trials that neither fell nor diverged.
+that did not diverge; speed over trials that neither fell nor diverged. The steady error also
+from the Hilbert phase (``steady_error_hilbert_rad``: no Phaser fit, the cross-check below),
+where both tables have the column.
 
-Lock time and steady error are measured with the case's Phaser, fitted on the case's first
-``calibration_trials`` trials (its calibration block). Where A's and B's blocks are not the same
-trials, each side's fit adds an offset shared by all its trials, which a bootstrap over trials
-leaves out; those verdicts are marked (``same_phaser_trials``; its size:
-``scripts/calibration_spread.py``, docs/BENCHMARKS.md). Trials are the same when they draw the
-same randomness (``trial_id + random_offset``): sweeps of the same cases in the same order, or a
-sweep of some of another's cases with ``[sweep] random_offset``.
+Steady error is measured with the case's Phaser, fitted on the case's first ``calibration_trials``
+trials (its calibration block). Where A's and B's blocks are not the same trials, each side's fit
+adds an offset shared by all its trials, which a bootstrap over trials leaves out: measured by
+``scripts/calibration_spread.py`` (docs/BENCHMARKS.md, "Phaser calibration"), the median steady
+error moves by a standard deviation of 0.3% (3 segments, flat), 7% (8 segments, flat) and 17%
+(3 segments, floating; 28% with blocks of 32) from one block of 8 to another, while lock time and
+speed do not move.
+Those verdicts are marked (``same_phaser_trials``); the Hilbert steady error has no fit to move.
+Trials are the same when they draw the same
+randomness (``trial_id + random_offset``): sweeps of the same cases in the same order, or a sweep
+of some of another's cases with ``[sweep] random_offset``.
 """
 
 from __future__ import annotations
@@ -39,19 +45,23 @@ def _samples(df: pd.DataFrame) -> dict[str, np.ndarray]:
     locked = np.isfinite(lock)
     diverged = df["diverged"].to_numpy(bool)
     fell = df["fell"].to_numpy(bool)
-    return {
+    out = {
         "lock_time_periods": lock[locked],
         "steady_error_mean_rad": df["steady_error_mean_rad"].to_numpy(np.float64)[locked & ~diverged],
         "speed_mps": df["speed_mps"].to_numpy(np.float64)[~diverged & ~fell],
     }
+    if "steady_error_hilbert_rad" in df:  # tables written before the column lack it
+        out["steady_error_hilbert_rad"] = df["steady_error_hilbert_rad"].to_numpy(np.float64)[locked & ~diverged]
+    return out
 
 
-PHASER_STATISTICS = ("lock_time_periods", "steady_error_mean_rad")
+PHASER_STATISTICS = ("steady_error_mean_rad",)  # those that move with the calibration block
 
 STATISTICS = {
     "success": "success rate",
     "lock_time_periods": "median lock time (periods)",
     "steady_error_mean_rad": "median steady error (rad)",
+    "steady_error_hilbert_rad": "median steady error, Hilbert phase (rad)",
     "speed_mps": "median speed (m/s)",
 }
 
@@ -147,7 +157,7 @@ def compare_tables(
             }
         )
         sa, sb = _samples(ga), _samples(gb)
-        for stat in ("lock_time_periods", "steady_error_mean_rad", "speed_mps"):
+        for stat in (s for s in STATISTICS if s in sa and s in sb):
             d, lo, hi = median_difference(sa[stat], sb[stat], seed=seed)
             va = float(np.median(sa[stat])) if sa[stat].size else math.nan
             vb = float(np.median(sb[stat])) if sb[stat].size else math.nan
@@ -189,9 +199,10 @@ def format_comparison(rows: pd.DataFrame, notes: list[str], name_a: str, name_b:
     ]
     if marked.any():
         lines += [
-            f"(*) {int(marked.sum())} verdicts on lock time and steady error compare Phasers fitted on different "
-            "trials: each fit's offset, shared by all of its sweep's trials, is outside their intervals. Sweeps of "
-            "the same trials (the same cases in the same order, or `[sweep] random_offset`) leave it out.",
+            f"(*) {int(marked.sum())} steady error verdicts compare Phasers fitted on different trials: each fit's "
+            "offset, shared by all of its sweep's trials (a standard deviation of 0.3-28% of the median, "
+            "docs/BENCHMARKS.md), is outside their intervals. Sweeps of the same trials (the same cases in the same "
+            "order, or `[sweep] random_offset`) leave it out.",
             "",
         ]
     skip = ("statistic", "a", "b", "difference", "low", "high", "agree", "same_phaser_trials", "n_a", "n_b")
