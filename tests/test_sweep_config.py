@@ -454,7 +454,9 @@ def test_random_offset_makes_a_subset_sweep_draw_the_other_sweeps_trials():
 
     draw = {"t_fall": {"uniform": [0.0, 0.3]}}
     whole = make({"params": draw, "sweep": {"seed": 5, "trials": 4}, "terrain": {"kinds": ["flat", "rough"]}})
-    rough = make({"params": draw, "sweep": {"seed": 5, "trials": 4, "random_offset": 4}, "terrain": {"kinds": ["rough"]}})
+    rough = make(
+        {"params": draw, "sweep": {"seed": 5, "trials": 4, "random_offset": 4}, "terrain": {"kinds": ["rough"]}}
+    )
     ids = np.arange(4)
     assert np.array_equal(rough.random_ids(ids), whole.cases[1].trial_ids)
     assert np.array_equal(rough.trial_params(ids)["t_fall"], whole.trial_params(ids + 4)["t_fall"])

@@ -146,8 +146,10 @@ def test_chunk_size_invariance(run4, run7):
 def test_random_offset_reruns_one_case_of_a_sweep_trial_for_trial(env, workdir, run4):
     """Case 2 (rough, psi_max 0.58: trials 16-23) on its own with random_offset = 16 simulates the
     same trials and fits the same Phaser: every number of its table is the whole sweep's."""
-    one_case = SWEEP.replace('seed = 7', 'seed = 7\nrandom_offset = 16').replace('kinds = ["flat", "rough"]', 'kinds = ["rough"]')
-    one_case = one_case.replace("psi_max = [0.58, 0.6]", "psi_max = 0.58")
+    one_case = SWEEP.replace("seed = 7", "seed = 7\nrandom_offset = 16")
+    one_case = one_case.replace('kinds = ["flat", "rough"]', 'kinds = ["rough"]').replace(
+        "psi_max = [0.58, 0.6]", "psi_max = 0.58"
+    )
     (workdir / "one_case.toml").write_text(one_case)
     out = workdir / "one_case"
     res = segwalk(env, "run", workdir / "one_case.toml", "--out", out, "--chunk-size", 4, "--no-progress")

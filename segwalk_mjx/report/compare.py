@@ -18,11 +18,10 @@ adds an offset shared by all its trials, which a bootstrap over trials leaves ou
 ``scripts/calibration_spread.py`` (docs/BENCHMARKS.md, "Phaser calibration"), the median steady
 error moves by a standard deviation of 0.3% (3 segments, flat), 7% (8 segments, flat) and 17%
 (3 segments, floating; 28% with blocks of 32) from one block of 8 to another, while lock time and
-speed do not move.
-Those verdicts are marked (``same_phaser_trials``); the Hilbert steady error has no fit to move.
-Trials are the same when they draw the same
-randomness (``trial_id + random_offset``): sweeps of the same cases in the same order, or a sweep
-of some of another's cases with ``[sweep] random_offset``.
+speed do not move. Those verdicts are marked (``same_phaser_trials``); the Hilbert steady error
+has no fit to move. Trials are the same when they draw the same randomness (``trial_id +
+random_offset``): sweeps of the same cases in the same order, or a sweep of some of another's
+cases with ``[sweep] random_offset``.
 """
 
 from __future__ import annotations
@@ -123,11 +122,10 @@ def compare_tables(
     """One row per (case, statistic) present in both tables, and notes on the cases only one has.
 
     ``calibration_trials``, ``random_offsets``: A's and B's ``[metrics] calibration_trials`` and
-    ``[sweep] random_offset``. Row columns: the case
-    columns, ``statistic``, ``a``, ``b`` (the values), ``difference`` (b - a), ``low``, ``high``
-    (its 95% interval), ``agree`` (the interval holds 0; NA when either side has no sample),
-    ``same_phaser_trials`` (A and B fitted the case's Phaser on the same trials), ``n_a``, ``n_b``
-    (trials of the case).
+    ``[sweep] random_offset``. Row columns: the case columns, ``statistic``, ``a``, ``b`` (the
+    values), ``difference`` (b - a), ``low``, ``high`` (its 95% interval), ``agree`` (the interval
+    holds 0; NA when either side has no sample), ``same_phaser_trials`` (A and B fitted the case's
+    Phaser on the same trials), ``n_a``, ``n_b`` (trials of the case).
     """
     keys = case_columns(a, b)
     groups_a = dict(tuple(a.groupby(keys, sort=False)))

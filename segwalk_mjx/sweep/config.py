@@ -23,9 +23,7 @@ consecutive chunks, which then wait (in memory) until the block is complete.
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import itertools
-import json
 import math
 import tomllib
 from pathlib import Path
@@ -35,14 +33,14 @@ import numpy as np
 from segwalk_mjx.control.params import (
     PARAM_NAMES,
     PHYSICAL_PARAM_NAMES,
-    TERRAIN_SHAPE_PARAM_NAMES,
     ControllerParams,
     validate,
 )
 from segwalk_mjx.errors import ParameterError, SweepError, UserError  # re-exported: their old home
 from segwalk_mjx.model.builder import PhysicsConfig, RobotConfig
 from segwalk_mjx.sim.config import SimConfig
-from segwalk_mjx.sweep.schema import SCHEMA_VERSION, ParamSpec, resolve_sweep
+from segwalk_mjx.sweep.identity import physical_defaults, sweep_hash
+from segwalk_mjx.sweep.schema import ParamSpec, resolve_sweep
 from segwalk_mjx.sweep.trial_check import check_trials
 from segwalk_mjx.terrain.kinds import TERRAIN_CODES, TERRAIN_NAMES
 
@@ -162,7 +160,7 @@ class Sweep:
         """Whether any trial's physical parameters differ from the model's defaults: only then
         are they batched model fields (SimConfig.per_trial_physics; otherwise results stay
         bit-identical to those of sweeps made before the parameters existed)."""
-        defaults = _physical_defaults(self.resolved)
+        defaults = physical_defaults(self.resolved)
         overridden = {n for table in self.resolved["terrain"]["params"].values() for n in table}
         return any(
             name in overridden or self.params[name].kind != "fixed" or self.params[name].values[0] != defaults[name]
@@ -384,37 +382,6 @@ def _group_chunk_count(cases: list[Case], m: int, cs: int) -> int:
     else:  # a chunk of `per` blocks closes only when the next block arrives
         closed, open_ = (q, r * m) if r else (q - 1, per * m)
     return closed + -(-(open_ + trials - k * m) // cs)
-
-
-def sweep_hash(resolved: dict) -> str:
-    text = json.dumps(
-        {"schema": SCHEMA_VERSION, **_without_later_defaults(resolved)}, sort_keys=True, separators=(",", ":")
-    )
-    return hashlib.sha256(text.encode()).hexdigest()
-
-
-def _without_later_defaults(resolved: dict) -> dict:
-    """``resolved`` less the keys added to the schema later that hold their defaults, so that a
-    sweep made before a key existed keeps its hash (and its results directory stays resumable)."""
-    shapes = {name: getattr(ControllerParams(), name) for name in TERRAIN_SHAPE_PARAM_NAMES}
-    later = {
-        "terrain": {"params": {}},
-        "params": {**_physical_defaults(resolved), **shapes},
-        "physics": {"contact_cap": 0, "flex_armature": PhysicsConfig().flex_armature},
-        "sweep": {"random_offset": 0},
-    }
-    out = dict(resolved)
-    for section, defaults in later.items():
-        if section in out:
-            out[section] = {k: v for k, v in out[section].items() if k not in defaults or v != defaults[k]}
-    return out
-
-
-def _physical_defaults(resolved: dict) -> dict[str, float]:
-    """Default value of each physical parameter in a sweep (foot friction: ``physics.friction``)."""
-    defaults = {name: getattr(ControllerParams(), name) for name in PHYSICAL_PARAM_NAMES}
-    defaults["foot_friction"] = resolved.get("physics", {}).get("friction", defaults["foot_friction"])
-    return defaults
 
 
 # ---------------------------------------------------------------------------------------------
