@@ -236,18 +236,26 @@ def bench_compile_cache(n_segments: int) -> dict:
     return dict(n_segments=n_segments, cold_first_call_s=times[0], warm_cache_first_call_s=times[1])
 
 
+def check_settings(s: BenchSettings) -> None:
+    """What fails before anything compiles: the robots every row is built from (ValueError), row
+    (e)'s sweep file (SweepError) and its results directory (FileExistsError)."""
+    for n in s.segments:
+        robot_config(s, n)
+    if s.end_to_end:
+        from segwalk_mjx.bench.end_to_end import check_out_dir
+        from segwalk_mjx.sweep.config import load_sweep
+
+        load_sweep(s.end_to_end, trials=s.end_to_end_trials)
+        check_out_dir(s.end_to_end_out)
+
+
 def run_bench(s: BenchSettings, out_path: str | None = None, log=print) -> dict:
     import jax
     import mujoco
 
     from segwalk_mjx.sweep.runtime import git_info
 
-    if s.end_to_end:  # a bad sweep file or an existing results directory fails before any row runs
-        from segwalk_mjx.bench.end_to_end import check_out_dir
-        from segwalk_mjx.sweep.config import load_sweep
-
-        load_sweep(s.end_to_end, trials=s.end_to_end_trials)
-        check_out_dir(s.end_to_end_out)
+    check_settings(s)
     rows = []
     dev = jax.devices()[0]
     git = git_info()

@@ -18,20 +18,11 @@ def _args_bench(p: argparse.ArgumentParser):
 
 def cmd_bench(args) -> int:
     from segwalk_mjx.bench.__main__ import settings_from
-    from segwalk_mjx.bench.bench import robot_config, run_bench
+    from segwalk_mjx.bench.bench import check_settings, run_bench
 
     settings = settings_from(args)
-    # The robots every row is built from, and row (e)'s sweep and results directory: checked
-    # before anything compiles.
-    try:
-        for n in settings.segments:
-            robot_config(settings, n)
-        if settings.end_to_end:
-            from segwalk_mjx.bench.end_to_end import check_out_dir
-            from segwalk_mjx.sweep.config import load_sweep
-
-            load_sweep(settings.end_to_end, trials=settings.end_to_end_trials)
-            check_out_dir(settings.end_to_end_out)
+    try:  # before anything compiles (run_bench checks again, for callers other than the CLI)
+        check_settings(settings)
     except (ValueError, FileExistsError) as exc:
         raise UserError(f"bench: {exc}") from None
     run_bench(settings, args.out)
@@ -222,9 +213,9 @@ def cmd_compare(args) -> int:
         if results.partial or results.manifest.get("status") != "complete":
             raise UserError(f"compare: the sweep in {root} is not finished; continue it with `segwalk resume {root}`")
         tables.append(results.trials)
-        metrics = (results.manifest.get("sweep") or {}).get("metrics") or {}
-        calibration.append(int(metrics.get("calibration_trials", DEFAULT_CALIBRATION_TRIALS)))
-        offsets.append(int(((results.manifest.get("sweep") or {}).get("sweep") or {}).get("random_offset", 0)))
+        stored = results.manifest.get("sweep") or {}  # the resolved sweep file of the run
+        calibration.append(int((stored.get("metrics") or {}).get("calibration_trials", DEFAULT_CALIBRATION_TRIALS)))
+        offsets.append(int((stored.get("sweep") or {}).get("random_offset", 0)))
     rows, notes = compare_tables(
         *tables, seed=args.seed, calibration_trials=tuple(calibration), random_offsets=tuple(offsets)
     )

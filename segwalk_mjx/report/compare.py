@@ -170,8 +170,6 @@ def compare_tables(
 
 def _other_phaser_trials(rows: pd.DataFrame) -> np.ndarray:
     """Rows of a Phaser statistic whose case's Phaser A and B fitted on different trials."""
-    if "same_phaser_trials" not in rows:
-        return np.zeros(len(rows), bool)
     return (rows["statistic"].isin(PHASER_STATISTICS) & ~rows["same_phaser_trials"].astype(bool)).to_numpy()
 
 

@@ -175,6 +175,12 @@ class Sweep:
         """The ids trials draw their randomness by: ``trial_id + random_offset``, int64."""
         return np.asarray(trial_ids, dtype=np.int64) + self.random_offset
 
+    def trial_keys(self, trial_ids):
+        """(B,) JAX keys of the trials (``rollout.trial_keys`` of their random ids)."""
+        from segwalk_mjx.sim.rollout import trial_keys
+
+        return trial_keys(self.seed, self.random_ids(trial_ids))
+
     def trial_params(self, trial_ids) -> dict[str, np.ndarray]:
         """float64 value of every ControllerParams field per trial, keyed by name."""
         ids = np.asarray(trial_ids, dtype=np.int64)

@@ -18,7 +18,7 @@ Flow of :func:`run_sweep` (``segwalk run``) and :func:`resume_sweep` (``segwalk 
    trials' chunks were finished but the Phaser file is gone, the calibration trials are rerun
    as a dedicated batch. A failed fit (too little data) leaves the phase metrics NaN for that
    case (``phase_ok = False``) and the run goes on; a warning is logged once.
-4. Per chunk: ``trial_keys(seed, random_ids(ids))``, per-trial parameters, terrain codes ->
+4. Per chunk: ``Sweep.trial_keys(ids)``, per-trial parameters, terrain codes ->
    ``rollout`` -> ``summarize_batch`` per case -> rows, written atomically to ``chunks/``, kept time series to
    ``timeseries/``, then one ledger line (fsync). On an accelerator the summary and writes of
    chunk k run in a worker thread while chunk k+1 simulates, and chunk k+2 is queued on the

@@ -82,7 +82,6 @@ def resimulate(trial: StoredTrial, seconds: float | None = None, record_qpos: bo
     Call ``configure_runtime(recorded_runtime(trial.manifest))`` first, before JAX starts.
     """
     from segwalk_mjx.control.params import PARAM_NAMES, ControllerParams
-    from segwalk_mjx.sim.rollout import trial_keys
     from segwalk_mjx.sim.simulator import Simulator
 
     sweep = trial.sweep
@@ -94,7 +93,7 @@ def resimulate(trial: StoredTrial, seconds: float | None = None, record_qpos: bo
         ids = np.concatenate([ids, np.full(sweep.chunk_size - len(ids), ids[-1], np.int64)])
     values = sweep.trial_params(ids)
     params = ControllerParams(*[np.asarray(values[k], dtype=np.float32) for k in PARAM_NAMES])
-    keys = trial_keys(sweep.seed, sweep.random_ids(ids))
+    keys = sweep.trial_keys(ids)
     codes = sweep.terrain_codes(ids)
     out = sim.rollout(keys, params, codes)
     row = int(np.flatnonzero(ids == trial.trial_id)[0])

@@ -171,8 +171,6 @@ class _Run:
 
     def launch(self, sim, ids: np.ndarray, device):
         """Start the rollout of ``ids`` (padded to chunk_size on GPU) on ``device`` (None: default)."""
-        from segwalk_mjx.sim.rollout import trial_keys
-
         real = len(ids)
         # Sub-batches (CPU) compile once for any length; the simulator pads to whole sub-batches.
         size = real if sim.batch_block else self.sweep.chunk_size
@@ -184,7 +182,7 @@ class _Run:
         devices = None if device is None else [device]
         case = self.sweep.cases[int(ids[0]) // self.sweep.trials]  # a batch holds one group's trials
         n_samples = self.sweep.sim_config(case.n_segments, case.duration_s).n_samples
-        keys = trial_keys(self.sweep.seed, self.sweep.random_ids(padded))
+        keys = self.sweep.trial_keys(padded)
         return sim.launch(keys, params, codes, nan_mask=nan_mask, devices=devices, n_samples=n_samples)
 
     @staticmethod
