@@ -1,6 +1,8 @@
 """physics.contact_cap (MJX's max_contact_points): a cap that never binds leaves the physics as it
 was (up to float round-off), a cap that binds is flagged per trial, and a sweep carries both."""
 
+import dataclasses
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -81,3 +83,50 @@ def test_a_sweep_with_a_cap_has_the_column_the_count_and_the_report_line(tmp_pat
     assert res["contact_cap_hit"] == 4
     report = write_report(out).read_text()
     assert "| contact cap | 4 contacts per step; 4 trials may have lost a touching contact" in report
+
+
+def test_a_cap_per_robot_length_builds_each_robot_with_its_own():
+    sweep = sweep_from_dict({**BASE, "robot": {"segments": [3, 8]}, "physics": {"contact_cap": {"8": 32}}})
+    assert sweep.contact_caps == {3: 0, 8: 32}
+    assert sweep.sim_config(8).robot.physics.contact_cap == 32
+    assert sweep.sim_config(3).robot.physics.contact_cap == 0
+    # The other physics fields are the sweep's for both robots.
+    assert sweep.sim_config(3).robot.physics == dataclasses.replace(sweep.sim_config(8).robot.physics, contact_cap=0)
+    same_for_all = sweep_from_dict({**BASE, "robot": {"segments": [3, 8]}, "physics": {"contact_cap": 12}})
+    assert same_for_all.contact_caps == {3: 12, 8: 12}
+    assert sweep.hash != same_for_all.hash != sweep_from_dict({**BASE, "robot": {"segments": [3, 8]}}).hash
+
+
+@pytest.mark.parametrize(
+    "cap, message",
+    [
+        ({"5": 32}, r"physics.contact_cap: '5' is not a robot length of this sweep; allowed: 3, 8"),
+        ({"eight": 32}, r"physics.contact_cap: 'eight' is not a robot length"),
+        ({"8": -1}, r"physics.contact_cap=-1 must be an integer in \[0, 10000\].*\(robot length 8\)"),
+        ({"8": 3.5}, r"physics.contact_cap=\{\"8\": 3.5\} must be a table of robot length -> integer"),
+        ("32", r"physics.contact_cap=\"32\" has type string; expected an integer or a table"),
+    ],
+)
+def test_a_bad_cap_table_names_the_field_and_what_is_allowed(cap, message):
+    with pytest.raises(SweepError, match=message):
+        sweep_from_dict({**BASE, "robot": {"segments": [3, 8]}, "physics": {"contact_cap": cap}})
+
+
+def test_the_report_says_the_cap_of_each_length():
+    from segwalk_mjx.report.tables import cap_text
+
+    assert cap_text({"8": 32, "3": 12}) == "12 (3 segments), 32 (8 segments); other lengths none"
+    assert cap_text(12) == "12"
+
+
+@pytest.mark.slow  # a 2- and a 3-segment compile and a 0.4 s sweep
+def test_a_sweep_with_a_cap_on_one_length_flags_only_that_robot(tmp_path):
+    from segwalk_mjx.sweep.engine import run_sweep
+
+    sweep = sweep_from_dict({**BASE, "robot": {"segments": [2, 3]}, "physics": {"contact_cap": {"3": 4}}})
+    run_sweep(sweep, tmp_path / "cap", progress=False, log=lambda msg: None)
+    table = pd.read_parquet(tmp_path / "cap" / "trials.parquet")
+    assert table["contact_cap_hit"].dtype == bool
+    # Four contacts cannot hold the hexapod on six feet; the uncapped 2-segment robot has no cap to hit.
+    by_length = table.groupby("n_segments")["contact_cap_hit"].agg(["all", "any"])
+    assert by_length.loc[3, "all"] and not by_length.loc[2, "any"]

@@ -61,7 +61,9 @@ def bench_end_to_end(sweep_path, trials: int | None = None, runtime=None, out_di
         groups=[dict(n_segments=g.n_segments, trials=g.trials, steps_per_trial=g.steps_per_trial) for g in cost.groups],
         diverged=int(np.sum(table["diverged"])),
         results_complete=manifest.get("status") == "complete",
-        physics=dataclasses.asdict(sweep.physics),
+        # Per robot length when the cap is (physics.contact_cap = {8 = 32}): then no single
+        # setting of rows (a) matches and kernel_share says None.
+        physics={**dataclasses.asdict(sweep.physics), "contact_cap": sweep.resolved["physics"]["contact_cap"]},
         results_dir=str(out_dir) if out_dir is not None else None,
     )
 

@@ -48,7 +48,7 @@ from segwalk_mjx.report.cases import (  # noqa: F401  (re-exported: their old ho
     varied_parameters,
 )
 from segwalk_mjx.report.results import Results, load_results  # noqa: F401
-from segwalk_mjx.report.tables import _figure_md, _fmt, _md_table, _median, _quantile_text, outcome_table
+from segwalk_mjx.report.tables import _figure_md, _fmt, _md_table, _median, _quantile_text, cap_text, outcome_table
 from segwalk_mjx.sweep.runtime import commits_text, devices_text
 from segwalk_mjx.sweep.store import FIGURES, REPORT
 
@@ -125,7 +125,7 @@ def _header(results: Results) -> str:
         f"| diverged / fell / locked | {outcomes} |",
         *(
             [
-                f"| contact cap | {(sweep.get('physics') or {}).get('contact_cap', '?')} contacts per step; "
+                f"| contact cap | {cap_text((sweep.get('physics') or {}).get('contact_cap', '?'))} contacts per step; "
                 f"{int(df['contact_cap_hit'].sum())} trials may have lost a touching contact to it "
                 "(`contact_cap_hit`) |"
             ]

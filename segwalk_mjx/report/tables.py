@@ -83,3 +83,10 @@ def outcome_table(df: pd.DataFrame) -> pd.DataFrame:
             }
         )
     return pd.DataFrame.from_records(records)
+
+
+def cap_text(cap) -> str:
+    """``physics.contact_cap`` as the report says it: one number, or per robot length."""
+    if isinstance(cap, dict):
+        return ", ".join(f"{cap[n]} ({n} segments)" for n in sorted(cap, key=int)) + "; other lengths none"
+    return str(cap)

@@ -110,7 +110,12 @@ class Sweep:
         self.terrains: list[str] = resolved["terrain"]["kinds"]
         self.metrics: dict = dict(resolved["metrics"])
         self.output: dict = dict(resolved["output"])
-        self.physics = PhysicsConfig(**resolved["physics"])
+        cap = resolved["physics"]["contact_cap"]
+        # physics.contact_cap per robot length (a table) or one for all; 0: none.
+        self.contact_caps: dict[int, int] = (
+            {n: cap.get(str(n), 0) for n in self.segments} if isinstance(cap, dict) else {n: cap for n in self.segments}
+        )
+        self.physics = PhysicsConfig(**{**resolved["physics"], "contact_cap": 0 if isinstance(cap, dict) else cap})
         self.calibration_count = min(self.metrics["calibration_trials"], self.trials)
         self._case_grid = {
             name: np.array([c.grid[name] for c in cases], dtype=np.float64)
@@ -146,7 +151,7 @@ class Sweep:
         """Rollout settings of one group (``duration_s`` None: the sweep's default duration)."""
         sim = self.resolved["sim"]
         return SimConfig(
-            robot=RobotConfig(n_segments, physics=self.physics),
+            robot=RobotConfig(n_segments, physics=self.physics_for(n_segments)),
             duration=self.duration_s if duration_s is None else duration_s,
             obs_every=sim["obs_every"],
             control_decimation=sim["control_decimation"],
@@ -154,6 +159,10 @@ class Sweep:
             max_speed=sim["max_speed"],
             per_trial_physics=self.per_trial_physics,
         )
+
+    def physics_for(self, n_segments: int) -> PhysicsConfig:
+        """The physics the robot of ``n_segments`` is built with (its own ``contact_cap``)."""
+        return dataclasses.replace(self.physics, contact_cap=self.contact_caps.get(n_segments, 0))
 
     @property
     def per_trial_physics(self) -> bool:

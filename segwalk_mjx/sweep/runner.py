@@ -263,6 +263,8 @@ class _Run:
         table["diverged_step"] = np.asarray(obs["diverged_step"], np.int64)
         if "contact_cap_hit" in obs:  # only with physics.contact_cap: older tables stay as they were
             table["contact_cap_hit"] = np.asarray(obs["contact_cap_hit"], bool)
+        elif any(sweep.contact_caps.values()):  # a robot length without a cap in a sweep with one
+            table["contact_cap_hit"] = np.zeros(len(chunk_ids), bool)
         table["fell"] = metrics["fell"].astype(bool) & ~diverged
         # Whole traversals: the body centroid ends past the last point the terrain's feature can
         # reach (terrains without a feature count as traversed).

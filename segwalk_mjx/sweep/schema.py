@@ -22,7 +22,9 @@ defaults are listed. Unknown sections or keys are errors.
     newton|cg, ``cone`` pyramidal|elliptic, ``jacobian`` auto|dense|sparse, ``friction`` [0, 5],
     ``contact_cap`` (int in [0, 10000], default 0 = none: MJX's ``max_contact_points``, the deepest
     terrain contacts kept per step; trials where it may have dropped a touching contact get
-    ``contact_cap_hit`` in ``trials.parquet``).
+    ``contact_cap_hit`` in ``trials.parquet``; or a table of robot length -> cap, e.g.
+    ``{8 = 32}``, lengths not named uncapped: a cap's speed differs with the robot, 1.31x at 8
+    segments and 0.93x at 3 at batch 1,000, docs/BENCHMARKS.md).
 ``[sim]`` (-> ``SimConfig``)
     ``obs_every`` (int >= 1, physics steps per observation sample, a multiple of
     ``control_decimation``), ``control_decimation`` (int >= 1), ``heading_spread`` (rad, [0, pi]),
@@ -102,7 +104,7 @@ _SCHEMA: dict[str, dict[str, tuple[str, object]]] = {
         "cone": ("str", _PHYS_DEFAULTS.cone),
         "jacobian": ("str", _PHYS_DEFAULTS.jacobian),
         "friction": ("float", _PHYS_DEFAULTS.friction),
-        "contact_cap": ("int", _PHYS_DEFAULTS.contact_cap),
+        "contact_cap": ("int_or_length_table", _PHYS_DEFAULTS.contact_cap),
         "flex_armature": ("float", _PHYS_DEFAULTS.flex_armature),
     },
     "sim": {
@@ -234,6 +236,17 @@ def _check_type(field: str, kind: str, value, errors: list[str]):
         if value != "auto" and not _is_int(value):
             errors.append(f'{field}={_show(value)} has type {_type_name(value)}; expected an integer >= 1 or "auto"')
         return value
+    if kind == "int_or_length_table":
+        if isinstance(value, dict):
+            if not all(_is_int(v) for v in value.values()):
+                errors.append(f"{field}={_show(value)} must be a table of robot length -> integer, e.g. {{8 = 32}}")
+            return dict(value)
+        if not _is_int(value):
+            errors.append(
+                f"{field}={_show(value)} has type {_type_name(value)}; expected an integer or a table of robot "
+                "length -> integer, e.g. {8 = 32}"
+            )
+        return value
     if kind == "int_list":
         items = value if isinstance(value, list) else [value]
         if not items or not all(_is_int(v) for v in items):
@@ -318,6 +331,22 @@ def _parse_param(name: str, value, given: bool, errors: list[str]) -> ParamSpec:
     return spec
 
 
+def _check_length_table(key: str, table: dict, segments: list[int] | None, errors: list[str]):
+    """A physics field given per robot length ({"8": 32}): every key one of ``robot.segments``,
+    every value as the plain field allows it."""
+    for length, value in table.items():
+        if not length.isdigit() or (segments is not None and int(length) not in segments):
+            errors.append(
+                f"physics.{key}: {length!r} is not a robot length of this sweep; allowed: "
+                + ", ".join(str(n) for n in segments or [])
+            )
+            continue
+        try:
+            PhysicsConfig(**{key: value})
+        except (ValueError, TypeError) as exc:
+            errors.append(f"{exc} (robot length {length})")
+
+
 def _check_ranges(resolved: dict, errors: list[str], bad: set[str]):
     """Range checks of every field whose type is right (``bad`` lists the others)."""
 
@@ -360,11 +389,15 @@ def _check_ranges(resolved: dict, errors: list[str], bad: set[str]):
     if ok("terrain.params", "terrain.kinds"):
         _check_terrain_params(resolved, errors)
     for key, value in resolved["physics"].items():  # one field at a time: every message
-        if ok(f"physics.{key}"):
-            try:
-                PhysicsConfig(**{key: value})
-            except (ValueError, TypeError) as exc:
-                errors.append(str(exc))
+        if not ok(f"physics.{key}"):
+            continue
+        if _SCHEMA["physics"][key][0] == "int_or_length_table" and isinstance(value, dict):
+            _check_length_table(key, value, resolved["robot"]["segments"] if ok("robot.segments") else None, errors)
+            continue
+        try:
+            PhysicsConfig(**{key: value})
+        except (ValueError, TypeError) as exc:
+            errors.append(str(exc))
     sim = resolved["sim"]
     if ok("sim.obs_every") and sim["obs_every"] < 1:
         errors.append(f"sim.obs_every={sim['obs_every']} must be an integer >= 1")
