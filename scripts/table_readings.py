@@ -1,20 +1,29 @@
-"""Two readings of finished results tables that docs/BENCHMARKS.md and docs/results/README.md quote.
+"""Readings of finished results directories that docs/BENCHMARKS.md and docs/results/README.md quote.
 
-``paired A B``: for sweeps of the same trial ids (e.g. a physics candidate B against the shipped
-A), per robot length, terrain and B's ``contact_cap_hit``, the median over trials of B's speed
-over the same trial's speed in A: whether the trials a contact cap touched moved more than those
-it left alone.
+``paired A B``: for sweeps of the same trials (the same ``trial_id + random_offset``; e.g. a
+physics candidate B against the shipped A), per robot length, terrain and B's
+``contact_cap_hit``, the median over trials of B's speed over the same trial's speed in A:
+whether the trials a contact cap touched moved more than those it left alone.
 
 ``spread DIR``: per robot length and terrain, the median and interquartile range of steady-error
 columns over locked trials that did not diverge (the samples ``segwalk compare`` uses).
 
+``pace DIR``: from the ledger and the manifest, per chunk its session, when its rollout was back
+on the host (s after the session started), the gap since the chunk before in that session and the
+env-steps per second over that gap (the device's pace); per session its wall time, env-steps and
+their rate (start and compiles included). Two chunks back within a second of each other were
+queued together and the first collected late (the host was busy): their gap says nothing and
+gets no rate; read the pair's rate over the gap before the first.
+
     python scripts/table_readings.py paired docs/results/paper_gpu docs/results/paper_8seg_fast_gpu
     python scripts/table_readings.py spread docs/results/paper_gpu
+    python scripts/table_readings.py pace docs/results/paper_3seg_cap12_gpu
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 
 import numpy as np
 import pandas as pd
@@ -28,10 +37,18 @@ def table(results_dir: str) -> pd.DataFrame:
     return pd.read_parquet(f"{results_dir}/trials.parquet")
 
 
+def random_ids(results_dir: str, t: pd.DataFrame) -> pd.Series:
+    """The ids a directory's trials drew their randomness by (``trial_id + random_offset``)."""
+    from segwalk_mjx.sweep.config import load_sweep
+
+    return t["trial_id"] + load_sweep(f"{results_dir}/sweep.toml").random_offset
+
+
 def paired(a_dir: str, b_dir: str) -> pd.DataFrame:
     a, b = table(a_dir), table(b_dir)
-    m = b.merge(a[["trial_id", "terrain", "speed_mps"]], on="trial_id", suffixes=("", "_a"))
-    if not (m["terrain"] == m["terrain_a"]).all():
+    a, b = a.assign(random_id=random_ids(a_dir, a)), b.assign(random_id=random_ids(b_dir, b))
+    m = b.merge(a[["random_id", "n_segments", "terrain", "speed_mps"]], on="random_id", suffixes=("", "_a"))
+    if not ((m["terrain"] == m["terrain_a"]) & (m["n_segments"] == m["n_segments_a"])).all():
         raise SystemExit("the sweeps' trial ids name different cases: paired needs the same trials")
     m["speed_ratio"] = m["speed_mps"] / m["speed_mps_a"]
     hit = m["contact_cap_hit"] if "contact_cap_hit" in m else False
@@ -58,6 +75,38 @@ def spread(results_dir: str) -> pd.DataFrame:
     )
 
 
+def pace(results_dir: str) -> tuple[pd.DataFrame, pd.DataFrame]:
+    from segwalk_mjx.sweep.config import load_sweep
+
+    manifest = json.loads(open(f"{results_dir}/manifest.json").read())
+    sweep = load_sweep(f"{results_dir}/sweep.toml", **manifest.get("overrides", {}))
+    steps = {c.chunk_id: len(c.trial_ids) * round(c.duration_s / sweep.physics.timestep) for c in sweep.chunks()}
+    ledger = [json.loads(line) for line in open(f"{results_dir}/ledger.jsonl")]
+    starts = [s["start_epoch"] for s in manifest["sessions"]]
+    rows, last = [], {}
+    for e in sorted(ledger, key=lambda e: e["collected_t"]):
+        k = e["session"]
+        back = e["collected_t"] - starts[k]
+        gap = back - last.get(k, np.nan)
+        last[k] = back
+        n = steps[e["chunk"]]
+        rows.append(
+            dict(
+                chunk=e["chunk"],
+                session=k,
+                env_steps=n,
+                back_s=round(back, 1),
+                gap_s=round(gap, 1),
+                env_steps_per_s=round(n / gap) if gap >= 1 else np.nan,
+            )
+        )
+    chunks = pd.DataFrame(rows)
+    sessions = chunks.groupby("session")["env_steps"].sum().to_frame()
+    sessions["wall_s"] = [manifest["sessions"][k]["wall_s"] for k in sessions.index]
+    sessions["env_steps_per_s"] = (sessions["env_steps"] / sessions["wall_s"]).round()
+    return chunks, sessions
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="reading", required=True)
@@ -65,9 +114,17 @@ def main():
     p.add_argument("a"), p.add_argument("b")
     s = sub.add_parser("spread", help="median (IQR) of the steady-error columns per case")
     s.add_argument("dir")
+    c = sub.add_parser("pace", help="per chunk and session: when rollouts came back, env-steps per second")
+    c.add_argument("dir")
     args = ap.parse_args()
     with pd.option_context("display.width", 160, "display.max_rows", 200):
-        print(paired(args.a, args.b) if args.reading == "paired" else spread(args.dir).to_string(index=False))
+        if args.reading == "paired":
+            print(paired(args.a, args.b))
+        elif args.reading == "spread":
+            print(spread(args.dir).to_string(index=False))
+        else:
+            chunks, sessions = pace(args.dir)
+            print(chunks.to_string(index=False), sessions, sep="\n\n")
 
 
 if __name__ == "__main__":
