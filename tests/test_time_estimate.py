@@ -1,6 +1,8 @@
 """validate's time estimate from benchmark rows: batch dependence and robot-length scaling,
 checked against rows drawn from known step-time curves."""
 
+import re
+
 import pytest
 
 from segwalk_mjx.sweep.config import sweep_from_dict
@@ -76,3 +78,28 @@ def test_shipped_gpu_records_describe_one_card_and_give_a_curve():
     assert gpu, "docs/bench/ has no GPU record"
     assert len({r.device for r in gpu}) == 1, "validate would mix cards"
     assert len({r.batch for r in gpu if r.n_segments == 3}) >= 2, "no batch curve for 3 segments"
+
+
+def test_rows_of_the_sweeps_own_physics_are_used_and_other_physics_are_named():
+    import dataclasses
+
+    from segwalk_mjx.sweep.cost import speed_physics
+
+    base = {"sweep": {"trials": 1000, "chunk_size": 1000}, "robot": {"segments": [3, 8]}}
+    base["terrain"] = {"kinds": ["flat"]}
+    sweep = sweep_from_dict({**base, "physics": {"contact_cap": {"8": 32}}})
+    shipped = [gpu_row(n, b) for n in (3, 8) for b in (1024, 4096)]
+    capped = [
+        dataclasses.replace(gpu_row(8, b, per_trial=PER_TRIAL_S / 2), physics=speed_physics({"contact_cap": 32}))
+        for b in (1024, 4096)
+    ]
+    (est,) = time_estimates(sweep, estimate(sweep), "gpu", shipped + capped)
+    (est_shipped,) = time_estimates(sweep, estimate(sweep), "gpu", shipped)
+    # The capped 8-segment rows are the faster: the estimate with them is the shorter, and says nothing.
+    assert est.seconds < est_shipped.seconds
+    assert "not" not in est.detail.split("8 seg")[1].split(";")[0]
+    # Without them the 8-segment rate is the shipped rows', and the estimate says whose physics it is.
+    said = r"8 seg [^;]*, benchmarked with the shipped physics, not this sweep's contact_cap 32\)"
+    assert re.search(said, est_shipped.detail)
+    # The uncapped hexapod is benchmarked at its own (shipped) physics either way.
+    assert "not" not in est_shipped.detail.split("3 seg")[1].split(";")[0]

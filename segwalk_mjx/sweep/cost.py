@@ -3,15 +3,16 @@
 Everything is computed from counts (O(number of segment counts), whatever the number of trials).
 
 Time comes from the recorded benchmarks, ``docs/bench/*.json`` (written by ``segwalk bench``;
-``$SEGWALK_BENCH_DIR`` points elsewhere): the engine row (a) of the device kind asked for, at
-the robot length nearest the sweep's (log-log interpolation between two lengths, flagged when
-extrapolated), at the chunk size: the time of one batched step is interpolated linearly between
-benchmarked batches and extended below the smallest along the line through the two smallest
-(``_step_time``); a length benchmarked at one batch only borrows the batch dependence of the
-nearest length benchmarked at more, and with no such length a smaller chunk is assumed to take
-as long per step as the benchmarked batch (an upper bound on time). Compile time is added once
-per compiled simulator (per segment count when its trial lengths share a time block, else per
-segment count and length).
+``$SEGWALK_BENCH_DIR`` points elsewhere): the engine row (a) of the device kind asked for, at the
+robot length nearest the sweep's (log-log interpolation between two lengths, flagged when
+extrapolated), at the chunk size, among the rows benchmarked at the robot's own speed-relevant
+physics (``SPEED_FIELDS``; when none was, the shipped rows, and the estimate says so): the time of
+one batched step is interpolated linearly between benchmarked batches and extended below the
+smallest along the line through the two smallest (``_step_time``); a length benchmarked at one
+batch only borrows the batch dependence of the nearest length benchmarked at more, and with no
+such length a smaller chunk is assumed to take as long per step as the benchmarked batch (an upper
+bound on time). Compile time is added once per compiled simulator (per segment count when its
+trial lengths share a time block, else per segment count and length).
 
 Disk sizes are per-file constants measured on a results directory of this version (3-segment
 robot): a chunk table is ~26 kB of schema plus ~315 B per trial; a kept time series is
@@ -28,6 +29,7 @@ import math
 import os
 from pathlib import Path
 
+from segwalk_mjx.model.builder import PhysicsConfig
 from segwalk_mjx.sweep.chunk_plan import bytes_per_trial, record_bytes
 
 TABLE_FILE_BYTES, TABLE_ROW_BYTES = 26_000, 315
@@ -42,6 +44,24 @@ WARN_DISK_BYTES = 100e9
 WARN_PADDING = 0.5
 PADDING_HINT = 0.05  # above this, validate names the chunk size that pads least
 WARN_MEMORY_FRACTION = 0.8
+
+
+# Physics fields that set the speed of a step (the solver's work and the contacts it sees); a
+# benchmark record's settings name them (absent: the shipped value, as the bench then ran).
+SPEED_FIELDS = ("iterations", "ls_iterations", "solver", "cone", "jacobian", "contact_cap", "flex_armature")
+_SHIPPED = PhysicsConfig()
+
+
+def speed_physics(values: dict) -> tuple:
+    """The ``SPEED_FIELDS`` of ``values`` (a physics table or a bench record's settings), the
+    shipped value where one is absent or None."""
+    return tuple(getattr(_SHIPPED, f) if values.get(f) is None else values[f] for f in SPEED_FIELDS)
+
+
+def physics_text(key: tuple) -> str:
+    """The fields of a ``speed_physics`` key that differ from the shipped ones ("shipped": none)."""
+    diff = [f"{f} {v}" for f, v, s in zip(SPEED_FIELDS, key, speed_physics({}), strict=True) if v != s]
+    return ", ".join(diff) or "the shipped"
 
 
 def bench_dir() -> Path:
@@ -60,6 +80,7 @@ class EngineRate:
     bytes_per_env: float | None
     seconds: float  # simulated per trial in the benchmark
     source: str
+    physics: tuple = speed_physics({})  # the row's SPEED_FIELDS
 
 
 def load_rates(folder: Path | None = None) -> list[EngineRate]:
@@ -84,6 +105,7 @@ def load_rates(folder: Path | None = None) -> list[EngineRate]:
                         bytes_per_env=row.get("peak_bytes_per_env"),
                         seconds=float((rec.get("settings") or {}).get("seconds", 1.0)),
                         source=f"docs/bench/{Path(path).name}",
+                        physics=speed_physics(rec.get("settings") or {}),
                     )
                 )
         except (OSError, ValueError, KeyError, TypeError):
@@ -277,7 +299,14 @@ def time_estimates(sweep, cost: Cost, platform: str | None = None, rates=None) -
         bytes_per_chunk = None
         compiled = set()  # one compile per robot length with a time block, else per trial length
         for g in cost.groups:
-            rate, row, how = _rate_for(mine, g.n_segments, cost.chunk_size)
+            physics = speed_physics(dataclasses.asdict(sweep.physics_for(g.n_segments)))
+            same = [r for r in mine if r.physics == physics]
+            rows = same or [r for r in mine if r.physics == speed_physics({})] or mine
+            rate, row, how = _rate_for(rows, g.n_segments, cost.chunk_size)
+            if not same:
+                ours = physics_text(physics)
+                other = f"benchmarked with {physics_text(row.physics)} physics, not this sweep's {ours}"
+                how = ", ".join(filter(None, [how, other]))
             total += g.chunks * cost.chunk_size * g.steps_per_trial / rate
             program = (g.n_segments,) if sweep.time_block(g.n_segments) else (g.n_segments, g.duration_s)
             if program not in compiled:
