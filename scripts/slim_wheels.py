@@ -37,5 +37,6 @@ def _drop(wheel: pathlib.Path, unused: str):
             dst.writestr(info, data)
     tmp.replace(wheel)
 
+
 if __name__ == "__main__":
     slim(pathlib.Path(sys.argv[1] if len(sys.argv) > 1 else ".whl"))
