@@ -23,7 +23,6 @@ gets no rate; read the pair's rate over the gap before the first.
 from __future__ import annotations
 
 import argparse
-import json
 
 import numpy as np
 import pandas as pd
@@ -37,11 +36,20 @@ def table(results_dir: str) -> pd.DataFrame:
     return pd.read_parquet(f"{results_dir}/trials.parquet")
 
 
+def stored(results_dir: str):
+    """(the Sweep a results directory ran, as its manifest stores it, overrides included; its
+    ResultsDir; the manifest)."""
+    from segwalk_mjx.sweep.config import sweep_from_dict
+    from segwalk_mjx.sweep.store import ResultsDir
+
+    store = ResultsDir(results_dir)
+    manifest = store.read_manifest()
+    return sweep_from_dict(manifest["sweep"], source=str(store.manifest_path)), store, manifest
+
+
 def random_ids(results_dir: str, t: pd.DataFrame) -> pd.Series:
     """The ids a directory's trials drew their randomness by (``trial_id + random_offset``)."""
-    from segwalk_mjx.sweep.config import load_sweep
-
-    return t["trial_id"] + load_sweep(f"{results_dir}/sweep.toml").random_offset
+    return t["trial_id"] + stored(results_dir)[0].random_offset
 
 
 def paired(a_dir: str, b_dir: str) -> pd.DataFrame:
@@ -76,12 +84,11 @@ def spread(results_dir: str) -> pd.DataFrame:
 
 
 def pace(results_dir: str) -> tuple[pd.DataFrame, pd.DataFrame]:
-    from segwalk_mjx.sweep.config import load_sweep
-
-    manifest = json.loads(open(f"{results_dir}/manifest.json").read())
-    sweep = load_sweep(f"{results_dir}/sweep.toml", **manifest.get("overrides", {}))
-    steps = {c.chunk_id: len(c.trial_ids) * round(c.duration_s / sweep.physics.timestep) for c in sweep.chunks()}
-    ledger = [json.loads(line) for line in open(f"{results_dir}/ledger.jsonl")]
+    sweep, store, manifest = stored(results_dir)
+    steps = {
+        c.chunk_id: len(c.trial_ids) * sweep.sim_config(c.n_segments, c.duration_s).n_steps for c in sweep.chunks()
+    }
+    ledger = store.read_ledger()
     starts = [s["start_epoch"] for s in manifest["sessions"]]
     rows, last = [], {}
     for e in sorted(ledger, key=lambda e: e["collected_t"]):

@@ -60,8 +60,11 @@ def speed_physics(values: dict) -> tuple:
 
 def physics_text(key: tuple) -> str:
     """The fields of a ``speed_physics`` key that differ from the shipped ones ("shipped": none)."""
-    diff = [f"{f} {v}" for f, v, s in zip(SPEED_FIELDS, key, speed_physics({}), strict=True) if v != s]
+    diff = [f"{f} {v}" for f, v, s in zip(SPEED_FIELDS, key, SHIPPED_SPEED, strict=True) if v != s]
     return ", ".join(diff) or "the shipped"
+
+
+SHIPPED_SPEED = speed_physics({})  # the shipped physics' SPEED_FIELDS
 
 
 def bench_dir() -> Path:
@@ -80,7 +83,7 @@ class EngineRate:
     bytes_per_env: float | None
     seconds: float  # simulated per trial in the benchmark
     source: str
-    physics: tuple = speed_physics({})  # the row's SPEED_FIELDS
+    physics: tuple = SHIPPED_SPEED  # the row's SPEED_FIELDS
 
 
 def load_rates(folder: Path | None = None) -> list[EngineRate]:
@@ -301,7 +304,7 @@ def time_estimates(sweep, cost: Cost, platform: str | None = None, rates=None) -
         for g in cost.groups:
             physics = speed_physics(dataclasses.asdict(sweep.physics_for(g.n_segments)))
             same = [r for r in mine if r.physics == physics]
-            rows = same or [r for r in mine if r.physics == speed_physics({})] or mine
+            rows = same or [r for r in mine if r.physics == SHIPPED_SPEED] or mine
             rate, row, how = _rate_for(rows, g.n_segments, cost.chunk_size)
             if not same:
                 ours = physics_text(physics)
