@@ -465,3 +465,35 @@ def test_random_offset_makes_a_subset_sweep_draw_the_other_sweeps_trials():
         jax.random.key_data(trial_keys(5, rough.random_ids(ids))), jax.random.key_data(trial_keys(5, ids + 4))
     )
     assert make({"sweep": {"random_offset": 0}}).hash == make().hash != make({"sweep": {"random_offset": 4}}).hash
+
+
+def test_a_derived_default_one_bit_off_is_still_the_default():
+    """The hexapod's hinge stiffness is derived by bisection through libm, and GPU hosts get a
+    value one bit away from this one: a sweep stating either hashes alike and builds the default
+    model; a real change of it does neither."""
+    import math
+
+    from segwalk_mjx.model import dims
+
+    one_bit_off = math.nextafter(dims.DEFAULT_FLEX_STIFFNESS, 0.0)
+    near = make({"params": {"flex_stiffness": one_bit_off}})
+    assert near.hash == make().hash and not near.per_trial_physics
+    stiffer = make({"params": {"flex_stiffness": 3.5}})
+    assert stiffer.hash != make().hash and stiffer.per_trial_physics
+
+
+def test_every_committed_results_directory_keeps_its_hash_here():
+    """The manifests of docs/results/ (most made on a GPU host) hash to what they recorded, so
+    `segwalk resume` and `segwalk trial` accept them on this machine."""
+    import json
+
+    from segwalk_mjx.sweep.config import sweep_hash
+
+    manifests = sorted(Path(__file__).resolve().parents[1].glob("docs/results/*/manifest.json"))
+    checked = 0
+    for path in manifests:
+        manifest = json.loads(path.read_text())
+        if isinstance(manifest.get("sweep"), dict):
+            assert sweep_hash(manifest["sweep"]) == manifest["sweep_hash"], path.parent.name
+            checked += 1
+    assert checked >= 5

@@ -39,7 +39,7 @@ from segwalk_mjx.control.params import (
 from segwalk_mjx.errors import ParameterError, SweepError, UserError  # re-exported: their old home
 from segwalk_mjx.model.builder import PhysicsConfig, RobotConfig
 from segwalk_mjx.sim.config import SimConfig
-from segwalk_mjx.sweep.identity import physical_defaults, sweep_hash
+from segwalk_mjx.sweep.identity import is_default, physical_defaults, sweep_hash
 from segwalk_mjx.sweep.schema import ParamSpec, resolve_sweep
 from segwalk_mjx.sweep.trial_check import check_trials
 from segwalk_mjx.terrain.kinds import TERRAIN_CODES, TERRAIN_NAMES
@@ -172,7 +172,9 @@ class Sweep:
         defaults = physical_defaults(self.resolved)
         overridden = {n for table in self.resolved["terrain"]["params"].values() for n in table}
         return any(
-            name in overridden or self.params[name].kind != "fixed" or self.params[name].values[0] != defaults[name]
+            name in overridden
+            or self.params[name].kind != "fixed"
+            or not is_default(self.params[name].values[0], defaults[name])
             for name in PHYSICAL_PARAM_NAMES
         )
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 
 from segwalk_mjx.control.params import PHYSICAL_PARAM_NAMES, TERRAIN_SHAPE_PARAM_NAMES, ControllerParams
 from segwalk_mjx.model.builder import PhysicsConfig
@@ -35,8 +36,20 @@ def _without_later_defaults(resolved: dict) -> dict:
     out = dict(resolved)
     for section, defaults in later.items():
         if section in out:
-            out[section] = {k: v for k, v in out[section].items() if k not in defaults or v != defaults[k]}
+            out[section] = {
+                k: v for k, v in out[section].items() if k not in defaults or not is_default(v, defaults[k])
+            }
     return out
+
+
+def is_default(value, default) -> bool:
+    """Whether a sweep's ``value`` is the model's ``default``. Floats within 1e-12 of each other
+    count as equal: a derived default (``dims.DEFAULT_FLEX_STIFFNESS``, by bisection through libm's
+    sin and cos) can differ in its last bit between hosts, and a results directory made on a GPU
+    host must keep its hash, and its physics path, on a workstation."""
+    if isinstance(value, float) and isinstance(default, float):
+        return math.isclose(value, default, rel_tol=1e-12, abs_tol=0.0)
+    return value == default
 
 
 def physical_defaults(resolved: dict) -> dict[str, float]:
